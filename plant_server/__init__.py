@@ -1,0 +1,1 @@
+"""Pybullet digital twin of the knuckle boom crane (issue 4). Must not import rt_controller."""
