@@ -202,7 +202,12 @@ def _unpack_map(body: bytes, what: str) -> dict:
 # ------------------------------------------------------------------ datagrams
 def _encode_datagram(mtype: int, session_id: int, seq: int, send_time_ns: int, body: dict,
                      key: bytes | None) -> bytes:
-    payload = msgpack.packb(body, use_bin_type=True)
+    if not (0 < session_id <= _U64_MAX and 0 < seq <= _U64_MAX and 0 <= send_time_ns <= _I64_MAX):
+        raise ProtocolError(Reason.OUT_OF_RANGE, f"header session_id={session_id} seq={seq} t={send_time_ns}")
+    try:
+        payload = msgpack.packb(body, use_bin_type=True)
+    except (OverflowError, ValueError, TypeError) as exc:
+        raise ProtocolError(Reason.OUT_OF_RANGE, f"body: {exc}") from None
     flags = FLAG_TAGGED if key else 0
     data = HEADER.pack(limits.MAGIC, limits.PROTOCOL_VERSION, mtype, flags, session_id, seq,
                        send_time_ns, len(payload)) + payload

@@ -155,3 +155,11 @@ def test_frame_buffer_splits_stream_and_bounds_memory():
 
 def test_decode_rejects_non_bytes():
     assert reason_of("KBCP") is Reason.BAD_TYPE
+
+
+def test_encode_refuses_out_of_range_header_values(state):
+    import dataclasses
+    for over in ({"seq": 0}, {"seq": -3}, {"session_id": 2**64}, {"send_time_ns": -1}):
+        with pytest.raises(p.ProtocolError) as ei:
+            p.encode(dataclasses.replace(state, **over))
+        assert ei.value.reason is Reason.OUT_OF_RANGE
