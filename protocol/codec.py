@@ -73,18 +73,23 @@ def _num(v: Any, name: str) -> float:
     raise ProtocolError(Reason.BAD_TYPE, f"{name}: expected number, got {t.__name__}")
 
 
+_NUM_TYPES = frozenset((float, int))
+
+
 def _vec(v: Any, name: str, n: int | None = None, max_n: int = limits.MAX_DOF) -> tuple[float, ...]:
+    # map()/set() keep the per-element work in C: this runs ~12 times per STATE.
     if type(v) is not list:
         raise ProtocolError(Reason.BAD_TYPE, f"{name}: expected array, got {type(v).__name__}")
     if (n is not None and len(v) != n) or not 1 <= len(v) <= max_n:
         raise ProtocolError(Reason.BAD_LENGTH, f"{name}: length {len(v)}" + (f", expected {n}" if n else ""))
-    for x in v:
-        if type(x) is not float:
-            if type(x) is not int:
-                raise ProtocolError(Reason.BAD_TYPE, f"{name}: element of type {type(x).__name__}")
-        elif not math.isfinite(x):
-            raise ProtocolError(Reason.NON_FINITE, name)
-    return tuple(float(x) for x in v)
+    types = set(map(type, v))
+    if not types <= _NUM_TYPES:
+        bad = next(t for t in types if t not in _NUM_TYPES)
+        raise ProtocolError(Reason.BAD_TYPE, f"{name}: element of type {bad.__name__}")
+    out = tuple(map(float, v)) if int in types else tuple(v)
+    if not all(map(math.isfinite, out)):
+        raise ProtocolError(Reason.NON_FINITE, name)
+    return out
 
 
 def _vec3(v: Any, name: str) -> tuple[float, float, float]:
@@ -189,6 +194,44 @@ def _fields(body: dict, schema: tuple[Field, ...], what: str) -> dict[str, Any]:
     return out
 
 
+_STATE_VECS = ("q", "qd", "f_applied", "imu_rpy", "imu_rpy_rate", "imu_pos", "imu_vel", "imu_acc",
+               "payload_deck", "payload_world")
+_STATE_KEYS = frozenset(k for k, _, _ in _STATE_FIELDS)
+_STATE_REQUIRED = frozenset(k for k, _, r in _STATE_FIELDS if r)
+_FLOAT_ONLY = frozenset((float,))
+
+
+def _state_fast(body: dict) -> dict[str, Any] | None:
+    """Accept a well-formed STATE body with one C-level pass over all its floats.
+
+    Returns None when anything is unusual (ints for floats, odd lengths, missing,
+    unknown or ill-typed keys): the caller then runs the per-field validators, which
+    accept or raise with the precise reason. Never accepts what they would reject.
+    """
+    keys = body.keys()
+    if not (_STATE_REQUIRED <= keys <= _STATE_KEYS):
+        return None
+    vs = [body[k] for k in _STATE_VECS]
+    if set(map(type, vs)) != {list}:
+        return None
+    q = vs[0]
+    n = len(q)
+    if not (1 <= n <= limits.MAX_DOF and len(vs[1]) == n and 1 <= len(vs[2]) <= limits.MAX_ACTUATORS
+            and all(len(v) == 3 for v in vs[3:])):
+        return None
+    flat = [body["t"], *q, *vs[1], *vs[2], *vs[3], *vs[4], *vs[5], *vs[6], *vs[7], *vs[8], *vs[9]]
+    if set(map(type, flat)) != _FLOAT_ONLY or not all(map(math.isfinite, flat)):
+        return None
+    out: dict[str, Any] = {k: tuple(v) for k, v in zip(_STATE_VECS, vs)}
+    out["t"] = flat[0]
+    for k in ("cmd_seq", "cmd_rtt_ns", "flags"):
+        v = body.get(k, 0)
+        if type(v) is not int or not 0 <= v <= _U64_MAX:
+            return None
+        out[k] = v
+    return out
+
+
 def _unpack_map(body: bytes, what: str) -> dict:
     try:
         obj = msgpack.unpackb(body, **_UNPACK_LIMITS)
@@ -219,14 +262,15 @@ def _encode_datagram(mtype: int, session_id: int, seq: int, send_time_ns: int, b
 
 
 def _encode_state(m: State, key: bytes | None) -> bytes:
+    imu = m.imu
     body = {
-        "t": float(m.t), "q": [float(x) for x in m.q], "qd": [float(x) for x in m.qd],
-        "f_applied": [float(x) for x in m.f_applied],
-        "imu_rpy": [float(x) for x in m.imu.rpy], "imu_rpy_rate": [float(x) for x in m.imu.rpy_rate],
-        "imu_pos": [float(x) for x in m.imu.pos], "imu_vel": [float(x) for x in m.imu.vel],
-        "imu_acc": [float(x) for x in m.imu.acc],
-        "payload_deck": [float(x) for x in m.payload_deck],
-        "payload_world": [float(x) for x in m.payload_world],
+        "t": float(m.t), "q": list(map(float, m.q)), "qd": list(map(float, m.qd)),
+        "f_applied": list(map(float, m.f_applied)),
+        "imu_rpy": list(map(float, imu.rpy)), "imu_rpy_rate": list(map(float, imu.rpy_rate)),
+        "imu_pos": list(map(float, imu.pos)), "imu_vel": list(map(float, imu.vel)),
+        "imu_acc": list(map(float, imu.acc)),
+        "payload_deck": list(map(float, m.payload_deck)),
+        "payload_world": list(map(float, m.payload_world)),
         "cmd_seq": int(m.cmd_seq), "cmd_rtt_ns": int(m.cmd_rtt_ns), "flags": int(m.flags),
     }
     return _encode_datagram(TYPE_STATE, m.session_id, m.seq, m.send_time_ns, body, key)
@@ -234,7 +278,7 @@ def _encode_state(m: State, key: bytes | None) -> bytes:
 
 def _encode_command(m: Command, key: bytes | None) -> bytes:
     body = {
-        "u": [float(x) for x in m.u], "echo_seq": int(m.echo_seq), "echo_time_ns": int(m.echo_time_ns),
+        "u": list(map(float, m.u)), "echo_seq": int(m.echo_seq), "echo_time_ns": int(m.echo_time_ns),
         "recv_time_ns": int(m.recv_time_ns), "flags": int(m.flags),
     }
     return _encode_datagram(TYPE_COMMAND, m.session_id, m.seq, m.send_time_ns, body, key)
@@ -286,7 +330,7 @@ def _decode_datagram(data: bytes, key: bytes | None, model: ModelSpec | None) ->
         raise ProtocolError(Reason.MISSING_TAG)
     body = _unpack_map(data[HEADER_BYTES:end], "datagram")
     if mtype == TYPE_STATE:
-        f = _fields(body, _STATE_FIELDS, "STATE")
+        f = _state_fast(body) or _fields(body, _STATE_FIELDS, "STATE")
         if len(f["qd"]) != len(f["q"]):
             raise ProtocolError(Reason.BAD_LENGTH, f"qd length {len(f['qd'])} != q length {len(f['q'])}")
         if model is not None:

@@ -219,7 +219,7 @@ class PlantChecker:
             def command(ref: State, **over) -> Command:
                 cmd = Command(sid, seq.next(), time.monotonic_ns(), (0.0,) * self.spec.n_act, ref.seq,
                               ref.send_time_ns, time.monotonic_ns(), 0)
-                return replace(cmd, **over)
+                return cmd._replace(**over)
 
             def send(cmd: Command, key: bytes | None = self.key, raw: bytes | None = None) -> None:
                 self.udp.sendto(raw if raw is not None else encode(cmd, key), plant)
@@ -311,7 +311,7 @@ class ControllerChecker:
         st = State(sid, seq, time.monotonic_ns(), t, tuple(q[:n]), (0.0,) * n, (0.0,) * spec.n_act,
                    Imu((0.0,) * 3, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3),
                    (5.5, 0.0, -2.9), (5.5, 0.0, -2.9), 0, 0, int(StateFlag.RUNNING))
-        return replace(st, **over)
+        return st._replace(**over)
 
     def _commands(self, rx: DataReceiver, until: Callable[[Command], bool], timeout: float) -> Command | None:
         end = time.monotonic() + timeout

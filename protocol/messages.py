@@ -6,7 +6,8 @@ UDP (SPEC.md "Data channel"). Vectors are tuples of float in SI units.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import NamedTuple
 
 
 class Mode(str, enum.Enum):
@@ -39,8 +40,7 @@ class CommandFlag(enum.IntFlag):
 
 # ---------------------------------------------------------------- data channel (UDP)
 
-@dataclass(frozen=True, slots=True)
-class Imu:
+class Imu(NamedTuple):
     """Ship motion at the IMU, in the 9-DOF paper's convention (eqs. (19)-(23)).
 
     rpy = (roll, pitch, yaw) rad: roll positive port side up, pitch positive bow down,
@@ -56,9 +56,12 @@ class Imu:
     acc: tuple[float, float, float]
 
 
-@dataclass(frozen=True, slots=True)
-class State:
-    """Plant -> controller, once per state period (SPEC.md "STATE")."""
+class State(NamedTuple):
+    """Plant -> controller, once per state period (SPEC.md "STATE").
+
+    Data messages are NamedTuples, not dataclasses: immutable and ~5x cheaper to
+    build, which matters at 1 kHz (bench/bench_protocol.py). Use ``_replace``.
+    """
 
     session_id: int
     seq: int
@@ -75,8 +78,7 @@ class State:
     flags: int = 0           # StateFlag bits
 
 
-@dataclass(frozen=True, slots=True)
-class Command:
+class Command(NamedTuple):
     """Controller -> plant, once per control tick (SPEC.md "COMMAND")."""
 
     session_id: int

@@ -63,7 +63,7 @@ class ToyPlant:
                 continue
             try:
                 self._session(sock, peer[0])
-            except (p.ProtocolError, OSError, EOFError):
+            except Exception:  # a faulty toy (faults=...) may crash; the session just ends
                 pass
             finally:
                 sock.close()
