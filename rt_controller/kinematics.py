@@ -23,6 +23,14 @@ Readings of garbled equations (chosen once, here):
 * eq. (159) makes the wrapped length on the final sheave depend on θ5, so l_c depends on
   θ1, θ0 and the ship's roll and pitch too, not only on θ2 and d3 as App. C's last
   sentence says. We keep eq. (159) as written.
+* eq. (152)'s asin(l_c1 / l'c1) is evaluated as acos(|r0 - r1| / l'c1), the same angle
+  (eq. (151)); with Table 7's r0 = r1 the asin form sits at asin(1), where its derivative
+  is infinite and any rounding makes ∂l_c/∂d2 explode.
+* App. C's wrap lengths (eqs. (154), (155), (159)) are signed: near a fully folded
+  (d2 -> 0, boom lowered) or straight (d2 -> 2 m) jib a wrap turns negative, where the real
+  cable would lift off that sheave. We keep the smooth signed formulas (the Lagrangian
+  needs them differentiable); every span and wrap is positive for d1, d2 in [0.5, 1.5] m
+  and |roll|, |pitch| <= 0.05 rad (tests/test_model_kinematics.py).
 * eq. (177) writes the base CoG offset as (-lcog0_x, lcog0_y), eq. (116) as
   (+lcog0_x, lcog0_y); Table 7 has lcog0_x = 0, so both agree.
 """
@@ -123,7 +131,7 @@ def cable_length(p: CraneParams, theta2, theta5, d3, o=NUM) -> dict:
     lpc1 = o.sqrt(lps0**2 + lps1**2 - 2 * lps0 * lps1 * o.cos(gamma1))                  # (150)
     lc1 = o.sqrt(lpc1**2 - (p.r_0 - p.r_1) ** 2)                                        # (151)
     beta0 = (-HALF_PI + o.acos((lps0**2 + lpc1**2 - lps1**2) / (2 * lps0 * lpc1))
-             + math.atan(p.ls0_x / p.ls0_y) + o.asin(lc1 / lpc1))                       # (152)
+             + math.atan(p.ls0_x / p.ls0_y) + o.acos(abs(p.r_0 - p.r_1) / lpc1))        # (152), see below
     alpha1 = (math.pi - o.acos((lps1**2 + lpc1**2 - lps0**2) / (2 * lps1 * lpc1))
               - math.atan((p.l2 - p.ls1_x) / p.ls1_y) - o.atan((p.r_0 - p.r_1) / lpc1))  # (153)
     ex, ey = p.ls1_x + d3, p.ls1_y - p.l4

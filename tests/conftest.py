@@ -33,3 +33,10 @@ def state() -> p.State:
 @pytest.fixture
 def command() -> p.Command:
     return make_command()
+
+
+@pytest.fixture(scope="session")
+def crane_model():
+    """The controller's compiled crane model (compiled once, cached in ~/.cache/kbc-antisway)."""
+    from rt_controller.model import CraneModel
+    return CraneModel.from_config(dynamics="compiled")
