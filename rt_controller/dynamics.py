@@ -161,8 +161,9 @@ def compile_functions(funcs: dict[str, ca.Function], key: str, cache_dir: Path,
                       opt: str = "-O1") -> Path | None:
     """Shared library with all ``funcs``, from the cache or freshly built; None without a compiler.
 
-    -O1: the generated file is one very long function per output; -O2 takes several
-    times longer to compile for no measurable gain here (bench/bench_model.py).
+    -O1 by default: measured here, -O2 compiles in 32 s instead of 23 s for about 7%
+    faster evaluation (p50 15.8 vs 16.9 us for M, a, Mdot, adot), irrelevant next to a
+    1 ms control period; pass opt="-O2" if the extra first-start time is acceptable.
     """
     so = cache_dir / f"kbc7_model_{key}.so"
     if so.exists():
