@@ -1,0 +1,55 @@
+"""Hydraulic/electric actuator dynamics applied inside the plant (7-DOF paper, section 4.3).
+
+Each actuator i turns the commanded effort u_i into the applied force F_i through
+
+    first-order lag   V_i(s)/U_i(s) = b_i / (s + b_i)        eqs. (87)-(89), b_i = 10 1/s
+    deadzone          ±100 N (N m): zero inside, shifted by the width outside
+    saturation        ±50 kN m slew and winch, ±600 kN boom, ±200 kN jib, ±100 kN extension
+
+in that order ("before the forces F_a are applied to the digital twin, deadzones ... are
+applied ..., along with saturation limits"). The deadzone is read as Simulink's Dead
+Zone block (the papers' twin was Simscape): output u - dz above dz, u + dz below -dz.
+The lag is integrated exactly over each physics step for a zero-order-hold input:
+F_lag(t+h) = u + (F_lag(t) - u) e^{-b h}. ``time_constant_scale`` multiplies τ_i = 1/b_i
+(Table 5's ±20% study). Pure and clock-free.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Actuators:
+    b: np.ndarray                 # 1/s, per actuator
+    deadzone: np.ndarray          # N or N m
+    saturation: np.ndarray        # N or N m, symmetric
+    time_constant_scale: float = 1.0
+    lag_state: np.ndarray = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        self.b = np.asarray(self.b, dtype=float) / self.time_constant_scale
+        self.deadzone = np.asarray(self.deadzone, dtype=float)
+        self.saturation = np.asarray(self.saturation, dtype=float)
+        if self.lag_state is None:
+            self.lag_state = np.zeros_like(self.b)
+
+    def reset(self, efforts=None) -> None:
+        self.lag_state = np.zeros_like(self.b) if efforts is None else np.asarray(efforts, dtype=float).copy()
+
+    def step(self, u, h: float) -> np.ndarray:
+        """Advance the lag by h seconds with input u held; return the applied efforts."""
+        u = np.asarray(u, dtype=float)
+        decay = np.exp(-self.b * h)
+        self.lag_state = u + (self.lag_state - u) * decay
+        return self.output()
+
+    def output(self) -> np.ndarray:
+        x = self.lag_state
+        dz = self.deadzone
+        y = np.where(x > dz, x - dz, np.where(x < -dz, x + dz, 0.0))
+        return np.clip(y, -self.saturation, self.saturation)
+
+    def saturated(self) -> bool:
+        return bool(np.any(np.abs(self.output()) >= self.saturation))
