@@ -40,9 +40,10 @@ class Actuators:
 
     def step(self, u, h: float) -> np.ndarray:
         """Advance the lag by h seconds with input u held; return the applied efforts."""
+        if h != getattr(self, "_h", None):
+            self._h, self._decay = h, np.exp(-self.b * h)
         u = np.asarray(u, dtype=float)
-        decay = np.exp(-self.b * h)
-        self.lag_state = u + (self.lag_state - u) * decay
+        self.lag_state = u + (self.lag_state - u) * self._decay
         return self.output()
 
     def output(self) -> np.ndarray:

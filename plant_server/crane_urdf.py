@@ -66,7 +66,7 @@ def crane_structure(geo: dict, inertia: dict, mounting: tuple[float, float, floa
     ship = lambda name: Link(name, SHIP_LINK_MASS, inertia=(SHIP_LINK_INERTIA,) * 3)
     slew_motor = I["J_a"] * I["N"] ** 2
     links = [
-        Link("sea"), ship("ship_x"), ship("ship_y"), ship("ship_z"), ship("ship_yaw"), ship("ship_pitch"),
+        Link("sea", 1.0, inertia=(1.0, 1.0, 1.0)), ship("ship_x"), ship("ship_y"), ship("ship_z"), ship("ship_yaw"), ship("ship_pitch"),
         ship("imu"), ship("deck"),
         # base: Table 7 inertia is about frame-1 axes (x1 = x_B, y1 = −z_D, z1 = y_B); slew axis = y1
         body("base", "base", (g["lcog0_x"], 0.0, g["l0"] - g["lcog0_y"]), (-HALF_PI, 0.0, 0.0),

@@ -130,6 +130,38 @@ class SpectralShipMotion:
         return ShipSample((a * s).sum(1), (a * self.freq * c).sum(1), -(a * self.freq**2 * s).sum(1))
 
 
+class BlockSampler:
+    """Evaluates a ShipMotion at t = k·dt for consecutive steps k (the plant's physics steps).
+
+    For the spectral motion it advances each component's phasor z = e^{i(ωt + φ)} by
+    z ← z·e^{iωΔt} (1536 complex multiplies per step instead of 3072 sines) and recomputes
+    z exactly every ``resync`` steps, so rounding cannot accumulate. Other motions are
+    sampled directly. Same values as ``sample(k·dt)`` to ~1e-12.
+    """
+
+    def __init__(self, motion, dt: float, resync: int = 1000) -> None:
+        self.motion, self.dt, self.resync = motion, dt, resync
+        self._k = None
+        self._spectral = isinstance(motion, SpectralShipMotion)
+        if self._spectral:
+            self._rot = np.exp(1j * motion.freq * dt)
+            self._aw = motion.amp * motion.freq
+            self._aw2 = motion.amp * motion.freq**2
+
+    def at_step(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not self._spectral:
+            s = self.motion.sample(k * self.dt)
+            return s.pos, s.vel, s.acc
+        m = self.motion
+        if self._k is not None and k == self._k + 1 and k % self.resync:
+            self._z *= self._rot
+        else:
+            self._z = np.exp(1j * (m.freq * (k * self.dt) + m.phase))
+        self._k = k
+        zi, zr = self._z.imag, self._z.real
+        return (m.amp * zi).sum(1), (self._aw * zr).sum(1), -(self._aw2 * zi).sum(1)
+
+
 class CsvShipMotion:
     """Measured or externally simulated motion from a CSV file (format in the module docstring)."""
 

@@ -30,7 +30,7 @@ from .actuators import Actuators
 from .config import CONFIGS, PlantConfigError, read_toml
 from .crane_urdf import TINY_MASS, crane_structure, to_urdf
 from .geometry import PlaneGeometry, link_point
-from .ship_motion import LevelDeck, ShipMotion
+from .ship_motion import BlockSampler, LevelDeck, ShipMotion, ShipSample
 
 PLANT_SCHEMA = {
     "physics": {"rate_hz": "float", "solver_iterations": "int", "erp": "float", "constraint_max_force": "float"},
@@ -185,6 +185,7 @@ class CraneTwin:
         self._read_idx = [self.j[n] for n in ("theta0", "d1", "d2", "d3", "theta_w", "theta6", "theta7",
                                               "theta1", "theta2", "theta5", "l8", "spin_s0", "spin_s1", "spin_s2")]
         self._force_idx += [j for j, *_ in self.spin]
+        self._ship_blocks = BlockSampler(self.ship, self.dt)
         self.t = 0.0
         self.steps = 0
         self.u_cmd = np.zeros(5)
@@ -300,7 +301,7 @@ class CraneTwin:
     def step(self) -> None:
         c, body = self.client, self.body
         sv = self.cfg["servo"]
-        ship = self.ship.sample(self.t)
+        ship = ShipSample(*self._ship_blocks.at_step(self.steps))
         sp = self._ship_targets(ship)
         pb.setJointMotorControlArray(body, self._ship_idx, pb.POSITION_CONTROL,
                                      targetPositions=[x[0] for x in sp], targetVelocities=[x[1] for x in sp],
@@ -311,10 +312,13 @@ class CraneTwin:
             [(x[0], x[1]) for x in js[:11]]
         belt = [k * (n * thw - x[0]) + cdamp * (n * thwd - x[1]) for (_, n, k, cdamp), x in zip(self.spin, js[11:])]
         roll, pitch = ship.pos[3], ship.pos[4]
-        th5_t = self.fall_angle(th0, th1, th2, roll, pitch)
-        h = 1e-6
-        th5_td = (self.fall_angle(th0 + h * th0d, th1 + h * th1d, th2 + h * th2d, roll + h * ship.vel[3],
-                                  pitch + h * ship.vel[4]) - th5_t) / h
+        rd, pd = ship.vel[3], ship.vel[4]
+        # θ5 target and its rate, eqs. (43)-(49), differentiated by hand
+        sr, cr, sp_, cp, s0, c0 = math.sin(roll), math.cos(roll), math.sin(pitch), math.cos(pitch), math.sin(th0), math.cos(th0)
+        x = sr * cp * c0 + sp_ * s0
+        xd = (cr * cp * c0 * rd - sr * sp_ * c0 * pd - sr * cp * s0 * th0d + cp * s0 * pd + sp_ * c0 * th0d)
+        th5_t = math.pi / 2 - th1 - th2 + math.asin(x)
+        th5_td = -th1d - th2d + xd / math.sqrt(max(1e-12, 1.0 - x * x))
         pb.setJointMotorControl2(body, self.j["theta5"], pb.POSITION_CONTROL, targetPosition=th5_t,
                                  targetVelocity=th5_td, positionGain=sv["position_gain"],
                                  velocityGain=sv["velocity_gain"], force=sv["max_force"], physicsClientId=c)
