@@ -279,6 +279,8 @@ class PlantChecker:
             c.send_raw(encode(Start(), self.key))
             try:
                 msg = c.recv(self.timeout)
+                while isinstance(msg, Heartbeat):          # the answer to our earlier heartbeat
+                    msg = c.recv(self.timeout)
                 ok = isinstance(msg, Error) and msg.reason == "unexpected_message"
             except EOFError:
                 ok, msg = True, "closed"

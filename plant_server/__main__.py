@@ -1,0 +1,75 @@
+"""crane-plant: the pybullet twin of the 7-DOF crane, served over protocol v1.
+
+    crane-plant [--host 127.0.0.1] [--port 47100] [--data-port 47101] [--key KEY | --key-file F]
+                [--crane configs/crane/kbc7.toml] [--plant-config configs/plant.toml] [--gui]
+
+Prints one line ``LISTENING {"session_port": .., "data_port": ..}`` on stdout once
+bound (port 0 picks a free one). Logs to stderr. Ends on SIGINT/SIGTERM.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import signal
+import sys
+from pathlib import Path
+
+from .config import CONFIGS, PlantConfigError
+from .server import Plant, serve
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="crane-plant", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
+    ap.add_argument("--port", type=int, default=47100, help="TCP session port")
+    ap.add_argument("--data-port", type=int, default=47101, help="UDP data port")
+    ap.add_argument("--key", help="shared HMAC key")
+    ap.add_argument("--key-file", help="file holding the shared HMAC key")
+    ap.add_argument("--crane", default=str(CONFIGS / "crane" / "kbc7.toml"))
+    ap.add_argument("--plant-config", default=str(CONFIGS / "plant.toml"))
+    ap.add_argument("--scenario-dir", default=str(CONFIGS / "scenarios"))
+    ap.add_argument("--gui", action="store_true", help="pybullet GUI window to watch the run")
+    ap.add_argument("--log-level", default="INFO")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    key = None
+    if args.key_file:
+        key = Path(args.key_file).read_bytes().strip()
+    elif args.key:
+        key = args.key.encode()
+    try:
+        import uvloop
+        uvloop.install()
+    except ImportError:
+        logging.getLogger("crane-plant").warning("uvloop not available: using asyncio's default loop")
+    try:
+        plant = Plant(Path(args.crane), Path(args.plant_config), key, args.host, Path(args.scenario_dir), args.gui)
+    except PlantConfigError as exc:
+        print(f"crane-plant: {exc}", file=sys.stderr)
+        return 2
+
+    async def run() -> None:
+        loop = asyncio.get_running_loop()
+        stop = loop.create_future()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, lambda: stop.done() or stop.set_result(None))
+        task = loop.create_task(serve(plant, args.port, args.data_port))
+        await asyncio.wait([task, stop], return_when=asyncio.FIRST_COMPLETED)
+        task.cancel()
+        logging.getLogger("crane-plant").info("stats: %s", plant.stats)
+
+    try:
+        asyncio.run(run())
+    except OSError as exc:
+        print(f"crane-plant: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        plant.twin.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,423 @@
+"""The plant process: the twin behind protocol v1 (protocol/SPEC.md), on asyncio/uvloop.
+
+One controller session at a time (a second one is refused with REJECT ``busy``). The
+TCP session channel and UDP data channel are served by the event loop; physics runs in
+the same thread, between socket events, so pybullet is only ever touched from one thread.
+
+Modes (SPEC.md section 5):
+  NRT  the twin steps one state period when the COMMAND answering the current STATE
+       arrives; unanswered, the STATE is re-sent (same t, new seq) up to ``NRT_RESENDS``
+       times, one per command timeout, then the plant goes to safe hold;
+  SRT  the twin runs on the wall clock, applies the newest valid command, counts periods
+       with no fresh command (LATE_COMMAND), and goes to safe hold after the timeout;
+  HRT  as SRT, but a period without a fresh command is a fault: safe hold at once.
+Safe hold: actuated joints braked, zero effort, STATE still streamed with SAFE_HOLD, STOP
+sent on the session channel (reason ``command_timeout`` / ``deadline_miss``); commands
+are applied again only after a new START. Brakes also hold from START until the first
+valid command, whose value presets the actuator lag (bumpless transfer).
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import secrets
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import protocol as proto
+from protocol import Mode, Role, SessionState, StateFlag
+
+from .config import CONFIGS, PlantConfigError, check_table, read_toml
+from .ship_motion import load_ship_motion
+from .twin import CraneTwin, PayloadPulse, Perturbation
+
+log = logging.getLogger("crane-plant")
+MODEL = proto.MODELS["kbc7"]
+NRT_RESENDS = 3
+SCENARIO_PLANT = {"ship": "str", "ship_seed": "int", "mass_scale": "float", "time_constant_scale": "float",
+                  "pulse_force_deck": ("vec", 3), "pulse_start_s": "float", "pulse_duration_s": "float"}
+
+
+def load_scenario(name: str, scenario_dir: Path = CONFIGS / "scenarios") -> dict:
+    """The [meta] and [plant] tables of a scenario file ([controller] belongs to the controller)."""
+    if not name or "/" in name or name.startswith("."):
+        raise PlantConfigError(f"scenario name {name!r}: expected a file name in {scenario_dir}")
+    path = scenario_dir / f"{name}.toml"
+    import tomllib
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise PlantConfigError(f"{path}: file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise PlantConfigError(f"{path}: not valid TOML: {exc}") from None
+    for k in ("meta", "plant"):
+        if not isinstance(raw.get(k), dict):
+            raise PlantConfigError(f"{path}: [{k}]: missing table")
+    meta = check_table(path, "meta", raw["meta"], {"name": "str", "description": "str", "duration_s": "float"})
+    return {"meta": meta, "plant": check_table(path, "plant", raw["plant"], SCENARIO_PLANT)}
+
+
+@dataclass
+class PlantStats:
+    states_sent: int = 0
+    commands_applied: int = 0
+    late_periods: int = 0
+    safe_holds: Counter = field(default_factory=Counter)
+    sessions: int = 0
+    refused: Counter = field(default_factory=Counter)
+
+
+class Plant:
+    """Session logic and pacing; transports call in, the twin is stepped here."""
+
+    def __init__(self, crane_file: Path, plant_file: Path | None, key: bytes | None, host: str,
+                 scenario_dir: Path = CONFIGS / "scenarios", gui: bool = False) -> None:
+        self.crane_file, self.plant_file, self.key, self.host = crane_file, plant_file, key, host
+        self.scenario_dir, self.gui = scenario_dir, gui
+        self.stats = PlantStats()
+        self.twin: CraneTwin | None = None
+        self._twin_key = None
+        self.udp: asyncio.DatagramTransport | None = None
+        self.conn: SessionConnection | None = None
+        self.rx: proto.DataReceiver | None = None
+        self._seq = proto.SequenceCounter()
+        self.dest = None
+        self.mode = Mode.SRT
+        self.period = 0.01
+        self.timeout = 0.03
+        self.running = False          # session RUNNING and not stopped by the plant
+        self.braked = True
+        self.start_seq = 0
+        self.last_state: proto.State | None = None
+        self.pending: set[int] = set()  # NRT: seqs of the STATE(s) of the current step
+        self.last_cmd: proto.Command | None = None
+        self.last_cmd_wall = 0.0
+        self.cmd_rtt_ns = 0
+        self.fresh = False
+        self.nrt_resends = 0
+        self._task: asyncio.Task | None = None
+        self.build_twin({"ship": "level", "ship_seed": 0, "mass_scale": 1.0, "time_constant_scale": 1.0,
+                         "pulse_force_deck": (0.0, 0.0, 0.0), "pulse_start_s": math.inf, "pulse_duration_s": 0.0})
+
+    # ------------------------------------------------------------------ twin
+    def build_twin(self, sc: dict) -> None:
+        key = tuple(sorted((k, tuple(v) if isinstance(v, (list, tuple)) else v) for k, v in sc.items()))
+        if key == self._twin_key and self.twin is not None:
+            self.reset_twin()
+            return
+        if self.twin is not None:
+            self.twin.close()
+        ship = load_ship_motion(sc["ship"], seed=sc["ship_seed"])
+        self.twin = CraneTwin(self.crane_file, ship, self.plant_file,
+                              Perturbation(sc["mass_scale"], sc["time_constant_scale"]),
+                              PayloadPulse(tuple(sc["pulse_force_deck"]), sc["pulse_start_s"], sc["pulse_duration_s"]),
+                              gui=self.gui)
+        self._twin_key = key
+        self.reset_twin()
+
+    def reset_twin(self) -> None:
+        tw = self.twin
+        init = tw.crane["initial"]
+        q = np.array([init["theta0"], init["d1"], init["d2"], init["d3"], 0.0, init["theta6"], init["theta7"]])
+        dep = tw.dependent(q)
+        lc = tw.geo.rope_length(dep["theta1"], dep["theta2"], q[3], dep["theta5"])
+        q[4] = (init["l8"] + lc) / tw.geo.r_w                  # θw from l8 = r_w θw − l_c (eq. (8))
+        tw.reset(q)
+        tw.set_hold(True)
+        self.braked = True
+
+    @property
+    def steps_per_state(self) -> int:
+        return max(1, round(self.period / self.twin.dt))
+
+    # ------------------------------------------------------------------ session events
+    def on_hello(self, conn: "SessionConnection", hello: proto.Hello) -> proto.Accept | proto.Reject:
+        if self.conn is not None and self.conn is not conn:
+            self.stats.refused["busy"] += 1
+            return proto.Reject("busy", "another controller session is active")
+        rej = proto.negotiate(hello, ("kbc7",))
+        if rej is not None:
+            self.stats.refused[rej.reason] += 1
+            log.warning("refused HELLO: %s (%s)", rej.reason, rej.detail)
+            return rej
+        self.conn = conn
+        sid = secrets.randbits(63) | 1
+        self.rx = proto.DataReceiver(proto.Command, MODEL, sid, self.key)
+        self._seq = proto.SequenceCounter()
+        self.stats.sessions += 1
+        log.info("session %#x opened by %s (%s, %.0f Hz)", sid, conn.peer, hello.software or "?", hello.rate_hz)
+        return self._accept(sid, "HELLO")
+
+    def _accept(self, sid: int, answers: str) -> proto.Accept:
+        sat = self.twin.act.saturation
+        return proto.Accept(sid, answers, self.udp.get_extra_info("sockname")[1], 1.0 / self.period,
+                            1.0 / self.twin.dt, tuple(-sat), tuple(sat))
+
+    def on_configure(self, conn, cfg: proto.Configure) -> proto.Accept | proto.Reject:
+        rej = proto.check_configure(cfg)
+        if rej is not None:
+            return rej
+        if cfg.scenario:
+            try:
+                sc = load_scenario(cfg.scenario, self.scenario_dir)
+            except PlantConfigError as exc:
+                return proto.Reject("out_of_range", str(exc)[:120])
+            self.build_twin(sc["plant"])
+            log.info("scenario %s: %s", cfg.scenario, sc["meta"]["description"])
+        self.mode = Mode(cfg.mode)
+        self.period = 1.0 / cfg.state_rate_hz
+        self.timeout = cfg.command_timeout_s
+        self.dest = (conn.peer[0], cfg.state_port)
+        self._restart_pacer()
+        return self._accept(self.rx.session_id, "CONFIGURE")
+
+    def on_start(self) -> None:
+        self.running = True
+        self.braked = True
+        self.twin.set_hold(True)
+        self.start_seq = self._seq.value + 1
+        self.last_cmd, self.fresh, self.nrt_resends = None, False, 0
+        self.last_cmd_wall = time.monotonic()
+        log.info("START (%s, state %.0f Hz, timeout %.3f s)", self.mode.value.upper(), 1 / self.period, self.timeout)
+        self.send_state(new_step=True)
+
+    def on_stop(self, reason: str = "") -> None:
+        self.running = False
+        self.twin.set_hold(True)
+        self.braked = True
+        log.info("STOP from controller %s", reason)
+
+    def on_reset(self) -> None:
+        self.running = False
+        self.reset_twin()
+        log.info("RESET to the initial configuration")
+
+    def on_session_end(self, conn, why: str) -> None:
+        if conn is not self.conn:
+            return
+        self.conn, self.rx, self.dest = None, None, None
+        self.running = False
+        self.twin.set_hold(True)
+        self.braked = True
+        log.info("session ended (%s): safe hold", why)
+
+    def safe_hold(self, reason: str) -> None:
+        """Brakes on, zero effort, tell the controller; commands only after a new START."""
+        if not self.running:
+            return
+        self.running = False
+        self.twin.set_hold(True)
+        self.braked = True
+        self.stats.safe_holds[reason] += 1
+        log.warning("SAFE HOLD at t=%.3f s: %s (last valid command %.3f s ago)", self.twin.t, reason,
+                    time.monotonic() - self.last_cmd_wall)
+        if self.conn is not None:
+            self.conn.send_stop(reason)
+
+    # ------------------------------------------------------------------ data channel
+    def on_datagram(self, data: bytes) -> None:
+        if self.rx is None:
+            self.stats.refused["no_session"] += 1
+            return
+        cmd = self.rx.receive(data)
+        if cmd is None or not self.running:
+            return
+        if self.last_state is None or cmd.echo_seq < self.start_seq or cmd.echo_seq > self.last_state.seq:
+            self.rx.stats.rejected["stale_echo"] += 1
+            return
+        if self.mode is Mode.NRT and cmd.echo_seq not in self.pending:
+            self.rx.stats.rejected["stale_echo"] += 1
+            return
+        now_ns = time.monotonic_ns()
+        self.cmd_rtt_ns = max(0, now_ns - cmd.echo_time_ns)
+        self.last_cmd, self.last_cmd_wall, self.fresh = cmd, now_ns / 1e9, True
+        self.stats.commands_applied += 1
+        if self.braked:
+            self.twin.set_hold(False)
+            self.twin.act.reset(cmd.u)            # bumpless: hydraulic pressure was holding the load
+            self.braked = False
+        self.twin.command(cmd.u)
+        if self.mode is Mode.NRT:
+            self.nrt_resends = 0
+            for _ in range(self.steps_per_state):
+                self.twin.step()
+            self.send_state(new_step=True)
+
+    def send_state(self, new_step: bool) -> None:
+        if self.dest is None or self.rx is None:
+            return
+        st = self.twin.state()
+        flags = 0
+        if self.braked or st.hold:
+            flags |= StateFlag.SAFE_HOLD
+        if st.saturated:
+            flags |= StateFlag.SATURATED
+        if self.running:
+            flags |= StateFlag.RUNNING
+        if st.disturbance:
+            flags |= StateFlag.DISTURBANCE
+        if self.running and self.mode is not Mode.NRT and not self.fresh and self.last_state is not None \
+                and not self.braked:
+            flags |= StateFlag.LATE_COMMAND
+        sp = st.ship_pos
+        msg = proto.State(
+            self.rx.session_id, self._seq.next(), time.monotonic_ns(), st.t, tuple(st.q), tuple(st.qd),
+            tuple(st.f_applied),
+            proto.Imu((sp[3], sp[4], sp[5]), tuple(st.ship_vel[3:]), (sp[0], sp[1], sp[2]), tuple(st.ship_vel[:3]),
+                      tuple(st.ship_acc[:3])),
+            tuple(st.payload_deck), tuple(st.payload_world),
+            self.last_cmd.seq if self.last_cmd else 0, self.cmd_rtt_ns, int(flags))
+        if new_step:
+            self.pending = {msg.seq}
+        else:
+            self.pending.add(msg.seq)
+        self.last_state = msg
+        try:
+            self.udp.sendto(proto.encode(msg, self.key), self.dest)
+            self.stats.states_sent += 1
+        except (OSError, proto.ProtocolError) as exc:
+            log.error("could not send STATE: %s", exc)
+
+    # ------------------------------------------------------------------ pacing
+    def _restart_pacer(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+        self._task = asyncio.get_running_loop().create_task(self._pace())
+
+    async def _pace(self) -> None:
+        """SRT/HRT: one state period per tick on absolute deadlines; NRT: the command watchdog."""
+        period = self.period
+        nxt = time.monotonic() + period
+        while True:
+            # coarse sleep, then spin the last 1.5 ms (uvloop timers have 1 ms resolution)
+            delay = nxt - time.monotonic() - 0.0015
+            if delay > 0:
+                await asyncio.sleep(delay)
+            while time.monotonic() < nxt:
+                pass
+            now = time.monotonic()
+            if now - nxt > period:                              # overrun: skip, do not burst
+                nxt += period * math.floor((now - nxt) / period)
+            nxt += period
+            if self.dest is None:
+                continue
+            if self.mode is Mode.NRT:
+                self._nrt_watchdog(now)
+                continue
+            if self.running and not self.braked:
+                if not self.fresh:
+                    self.stats.late_periods += 1
+                    if self.mode is Mode.HRT:
+                        self.safe_hold("deadline_miss")
+            if self.running and now - self.last_cmd_wall > self.timeout:
+                self.safe_hold("command_timeout")
+            for _ in range(self.steps_per_state):
+                self.twin.step()
+            self.send_state(new_step=True)
+            self.fresh = False
+
+    def _nrt_watchdog(self, now: float) -> None:
+        if not self.running:
+            if self.last_state is None or now - self.last_cmd_wall > 0.1:
+                self.last_cmd_wall = now
+                self.send_state(new_step=True)            # READY: keep the controller informed
+            return
+        if now - self.last_cmd_wall > self.timeout * (self.nrt_resends + 1):
+            if self.nrt_resends >= NRT_RESENDS:
+                self.safe_hold("command_timeout")
+                return
+            self.nrt_resends += 1
+            self.send_state(new_step=False)               # same t, new seq: a lost datagram cannot stall
+
+
+class DataProtocol(asyncio.DatagramProtocol):
+    def __init__(self, plant: Plant) -> None:
+        self.plant = plant
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        try:
+            self.plant.on_datagram(data)
+        except Exception:                                  # never let one datagram take the plant down
+            log.exception("datagram handling failed")
+
+    def error_received(self, exc) -> None:
+        log.debug("UDP error: %s", exc)
+
+
+class SessionConnection(asyncio.Protocol):
+    def __init__(self, plant: Plant) -> None:
+        self.plant = plant
+        self.session = proto.Session(Role.PLANT, plant.key)
+        self.transport = None
+        self.peer = ("?", 0)
+
+    def connection_made(self, transport) -> None:
+        self.transport = transport
+        self.peer = transport.get_extra_info("peername")[:2]
+
+    def _send(self, msg) -> None:
+        self.transport.write(self.session.send(msg))
+
+    def send_stop(self, reason: str) -> None:
+        try:
+            if self.session.state is SessionState.RUNNING:
+                self._send(proto.Stop(reason))
+        except proto.ProtocolError:
+            pass
+
+    def data_received(self, data: bytes) -> None:
+        self.session.receive_data(data)
+        try:
+            while (msg := self.session.next_event()) is not None:
+                self._handle(msg)
+        except proto.ProtocolError as exc:
+            log.warning("session error from %s: %s", self.peer, exc)
+            try:
+                self.transport.write(proto.encode(proto.Error(exc.reason.value, exc.detail[:100]), self.plant.key))
+            except proto.ProtocolError:
+                pass
+            self.transport.close()
+
+    def _handle(self, msg) -> None:
+        p = self.plant
+        if isinstance(msg, proto.Hello):
+            self._send(p.on_hello(self, msg))
+            if self.session.state is SessionState.CLOSED:
+                self.transport.close()
+        elif isinstance(msg, proto.Configure):
+            self._send(p.on_configure(self, msg))
+        elif isinstance(msg, proto.Start):
+            if self.session.state is SessionState.RUNNING and p.conn is self:
+                p.on_start()
+        elif isinstance(msg, proto.Stop):
+            p.on_stop(msg.reason)
+        elif isinstance(msg, proto.Reset):
+            p.on_reset()
+        elif isinstance(msg, proto.Heartbeat):
+            self._send(proto.Heartbeat(msg.counter, time.monotonic_ns()))
+        elif isinstance(msg, proto.Error):
+            log.info("controller sent ERROR %s: %s", msg.reason, msg.detail)
+            self.transport.close()
+
+    def connection_lost(self, exc) -> None:
+        self.plant.on_session_end(self, "connection closed" if exc is None else str(exc))
+
+
+async def serve(plant: Plant, port: int, data_port: int, ready=None) -> None:
+    loop = asyncio.get_running_loop()
+    udp, _ = await loop.create_datagram_endpoint(lambda: DataProtocol(plant), local_addr=(plant.host, data_port))
+    plant.udp = udp
+    server = await loop.create_server(lambda: SessionConnection(plant), plant.host, port)
+    ports = {"session_port": server.sockets[0].getsockname()[1], "data_port": udp.get_extra_info("sockname")[1]}
+    log.info("listening on %s: session %d, data %d", plant.host, ports["session_port"], ports["data_port"])
+    print("LISTENING " + json.dumps(ports), flush=True)
+    if ready is not None:
+        ready(ports)
+    async with server:
+        await server.serve_forever()

@@ -1,0 +1,136 @@
+"""The plant process (issue 4): conformance, safe hold in SRT and HRT, sessions, config errors, NRT pace."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import protocol as p
+from protocol.conformance import PlantChecker
+from client import Client
+from processes import ROOT, plant_process
+
+KEY = "plant-test-key"
+
+
+@pytest.fixture(scope="module")
+def hold_u(crane_model):
+    q0 = crane_model.initial_q()
+    u = crane_model.holding_efforts(q0)
+    return u + np.sign(u) * 100.0 * (np.abs(u) > 1)      # deadzone compensated
+
+
+@pytest.mark.parametrize("key", [None, KEY])
+def test_conformance_kit_passes_against_the_real_plant(key):
+    with plant_process(key=key) as (_proc, ports, _log):
+        rep = PlantChecker("127.0.0.1", ports["session_port"], key.encode() if key else None, timeout=5.0,
+                           quiet=0.25).run()
+    assert rep.passed, rep.table()
+
+
+def _run_until(c: Client, u, seconds: float, answer=lambda st: True):
+    last = None
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        st = c.recv_state(0.5)
+        if st is None:
+            continue
+        last = st
+        if answer(st):
+            c.command(st, u)
+    return last
+
+
+def test_srt_safe_hold_engages_within_the_timeout_and_releases_only_on_start(hold_u):
+    timeout = 0.03
+    with plant_process() as (_proc, ports, log):
+        c = Client(ports["session_port"])
+        try:
+            c.handshake("srt", 100.0, timeout, "level-hold")
+            c.start()
+            last = _run_until(c, hold_u, 1.0)
+            assert last is not None and last.flags & p.StateFlag.RUNNING and not last.flags & p.StateFlag.SAFE_HOLD
+            applied = last.cmd_seq
+            t_stop = time.monotonic()                       # stop commanding
+            first_hold = None
+            while time.monotonic() - t_stop < 1.0:
+                st = c.recv_state(0.5)
+                if st is not None and st.flags & p.StateFlag.SAFE_HOLD:
+                    first_hold = time.monotonic() - t_stop
+                    break
+            assert first_hold is not None
+            assert first_hold <= timeout + 0.010 + 0.015, first_hold     # timeout + one period + slack
+            stops = [m for m in c.poll_session() if isinstance(m, p.Stop)]
+            assert stops and stops[0].reason == "command_timeout"
+            # commands without a new START are not applied
+            st = _run_until(c, hold_u, 0.3)
+            assert st.flags & p.StateFlag.SAFE_HOLD and st.cmd_seq <= applied + 5
+            c.start()
+            st = _run_until(c, hold_u, 0.5)
+            assert not st.flags & p.StateFlag.SAFE_HOLD and st.cmd_seq > applied + 5
+        finally:
+            c.close()
+        time.sleep(0.2)
+        assert "SAFE HOLD" in log.read_text() and "command_timeout" in log.read_text()
+
+
+def test_hrt_one_missed_period_is_a_safe_hold(hold_u):
+    with plant_process() as (_proc, ports, _log):
+        c = Client(ports["session_port"])
+        try:
+            c.handshake("hrt", 100.0, 0.5, "level-hold")
+            c.start()
+            n = {"k": 0}
+
+            def answer(st):
+                n["k"] += 1
+                return n["k"] != 40                      # skip exactly one state
+            _run_until(c, hold_u, 0.8, answer)
+            stops = [m for m in c.poll_session() if isinstance(m, p.Stop)]
+            assert stops and stops[0].reason == "deadline_miss", c.events
+            st = c.recv_state()
+            assert st.flags & p.StateFlag.SAFE_HOLD and not st.flags & p.StateFlag.RUNNING
+        finally:
+            c.close()
+
+
+def test_second_controller_is_refused_while_a_session_is_active():
+    with plant_process() as (_proc, ports, _log):
+        a, b = Client(ports["session_port"]), Client(ports["session_port"])
+        try:
+            a.handshake("srt")
+            b._send(p.Hello(1, "controller", "kbc7", p.MODELS["kbc7"].dof_names, "effort", 100.0))
+            rej = b.recv_session()
+            assert isinstance(rej, p.Reject) and rej.reason == "busy"
+        finally:
+            a.close()
+            b.close()
+
+
+def test_bad_crane_file_names_file_and_key(tmp_path):
+    bad = tmp_path / "crane.toml"
+    bad.write_text((ROOT / "configs/crane/kbc7.toml").read_text().replace("l1 = 4.0", 'l1 = "x"'))
+    out = subprocess.run([sys.executable, "-m", "plant_server", "--crane", str(bad), "--port", "0", "--data-port", "0"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and str(bad) in out.stderr and "geometry.l1" in out.stderr, out.stderr
+
+
+def test_nrt_runs_faster_than_real_time(hold_u):
+    """NRT is lockstep and limited only by compute: 10 s of simulation in well under 10 s."""
+    with plant_process() as (_proc, ports, _log):
+        c = Client(ports["session_port"])
+        try:
+            c.handshake("nrt", 100.0, 1.0, "level-hold")
+            c.start()
+            t0 = time.monotonic()
+            st = c.recv_state()
+            while st is not None and st.t < 10.0:
+                c.command(st, hold_u)
+                st = c.recv_state()
+            wall = time.monotonic() - t0
+        finally:
+            c.close()
+    assert st is not None and st.t >= 10.0 and wall < 5.0, (wall, st)
