@@ -224,3 +224,49 @@ def test_loop_closure_stays_below_1_mm_through_200_s_at_sea(model):
     finally:
         tw.close()
     assert worst < 1e-3, worst
+
+
+def m_g_stretch(model, tw):
+    return model.p.masses["payload"] * model.p.g / tw.k_rope
+
+
+def test_payload_force_pulse_and_mass_scaling(model):
+    """5 kN on x and y for 0.5 s (scenario 2) gives the payload the impulse J = F·Δt per axis;
+    mass_scale = 1.2 (Table 5) makes the static rope load 1.2 m g."""
+    from plant_server.twin import PayloadPulse, Perturbation
+    q = model.initial_q()
+    tw = CraneTwin(pulse=PayloadPulse((5000.0, 5000.0, 0.0), 0.2, 0.5))
+    try:
+        tw.reset(q)
+        tw.set_hold(True)
+        p0 = None
+        vel = []
+        for k in range(1000):
+            tw.step()
+            if tw.steps in (200, 700):
+                vel.append(tw.state().payload_deck)
+            if tw.steps in (199, 201, 699, 701):
+                p0 = (p0 or []) + [tw.state().payload_deck]
+        v_before = (p0[1] - p0[0]) / (2 * tw.dt)
+        v_after = (p0[3] - p0[2]) / (2 * tw.dt)
+        dv = v_after - v_before
+        # a pendulum (ω = sqrt(g/L)) pushed by F for τ from rest gains v = (F/m) sin(ωτ)/ω
+        m, L = model.p.masses["payload"], 4.0 + m_g_stretch(model, tw)
+        w = math.sqrt(model.p.g / L)
+        expect = 5000 / m * math.sin(w * 0.5) / w
+        assert dv[0] == pytest.approx(expect, rel=0.03) and dv[1] == pytest.approx(expect, rel=0.03), (dv, expect)
+    finally:
+        tw.close()
+    heavy = CraneTwin(perturbation=Perturbation(mass_scale=1.2, time_constant_scale=0.8))
+    try:
+        heavy.reset(q)
+        heavy.set_hold(True)
+        tension = []
+        for k in range(1500):
+            heavy.step()
+            if k >= 500:
+                tension.append(heavy.state().rope_tension)   # mean over 1 s: several 5 Hz axial periods
+        assert np.mean(tension) == pytest.approx(1.2 * model.p.masses["payload"] * model.p.g, rel=2e-3)
+        assert heavy.act.b == pytest.approx(np.array(model.p.act_b) / 0.8)
+    finally:
+        heavy.close()
