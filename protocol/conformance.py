@@ -105,6 +105,21 @@ class _Conn:
             pass
 
 
+def _receive_until(udp: socket.socket, rx: DataReceiver, until, timeout: float):
+    """First datagram that ``rx`` accepts and ``until`` approves, or None after ``timeout`` s."""
+    end = time.monotonic() + timeout
+    while (left := end - time.monotonic()) > 0:
+        udp.settimeout(left)
+        try:
+            data, _ = udp.recvfrom(65536)
+        except socket.timeout:
+            return None
+        msg = rx.receive(data)
+        if msg is not None and until(msg):
+            return msg
+    return None
+
+
 def _parse_hostport(s: str) -> tuple[str, int]:
     host, _, port = s.rpartition(":")
     if not host or not port.isdigit():
@@ -136,17 +151,7 @@ class PlantChecker:
 
     def _states(self, rx: DataReceiver, until: Callable[[State], bool], timeout: float) -> State | None:
         """First valid STATE satisfying ``until``, None on timeout."""
-        end = time.monotonic() + timeout
-        while (left := end - time.monotonic()) > 0:
-            self.udp.settimeout(left)
-            try:
-                data, _ = self.udp.recvfrom(65536)
-            except socket.timeout:
-                return None
-            st = rx.receive(data)
-            if st is not None and until(st):
-                return st
-        return None
+        return _receive_until(self.udp, rx, until, timeout)
 
     def _reject_case(self, name: str, hello: Hello, reason: str, must_mention: tuple[str, ...] = ()) -> None:
         c = self._connect()
@@ -316,17 +321,7 @@ class ControllerChecker:
         return st._replace(**over)
 
     def _commands(self, rx: DataReceiver, until: Callable[[Command], bool], timeout: float) -> Command | None:
-        end = time.monotonic() + timeout
-        while (left := end - time.monotonic()) > 0:
-            self.udp.settimeout(left)
-            try:
-                data, _ = self.udp.recvfrom(65536)
-            except socket.timeout:
-                return None
-            cmd = rx.receive(data)
-            if cmd is not None and until(cmd):
-                return cmd
-        return None
+        return _receive_until(self.udp, rx, until, timeout)
 
     def run(self) -> Report:
         r = self.report
