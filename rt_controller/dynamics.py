@@ -123,6 +123,13 @@ def build_functions(p: CraneParams) -> dict[str, ca.Function]:
     a_dot = ca.jtimes(a, x, xd)                                             # for eqs. (90)-(93)
     M_dot = ca.reshape(ca.jtimes(ca.reshape(M, -1, 1), ca.vertcat(q, rp), ca.vertcat(qd, rpd)), N_DOF, N_DOF)
     K, U = lagrangian_terms(p, q, qd, rp)
+    # tip of eqs. (81)-(83) over the optimizer's variables x = [θ0, d1, d2, d3] (eq. (79)), its exact
+    # Jacobian (eq. (80)) and the cable length l_c (App. C) for the winch setpoint
+    x4 = ca.SX.sym("x", 4)
+    ang = kin.intermediate_angles(p, x4[1], x4[2], kin.SYM)
+    th5 = kin.fall_angle(x4[0], ang["theta1"], ang["theta2"], rp[0], rp[1], kin.SYM)
+    tip = kin.tip_closed_form(p, x4[0], ang["theta1"], ang["theta2"], th5, x4[3], kin.SYM)
+    l_c = kin.cable_length(p, ang["theta2"], th5, x4[3], kin.SYM)["l_c"]
     opts = {"cse": True}
     dense = ca.densify
     return {
@@ -130,6 +137,8 @@ def build_functions(p: CraneParams) -> dict[str, ca.Function]:
                            ["q", "qd", "qdd", "rp", "rpd"], ["M", "a", "Mdot", "adot"], opts),
         "Ma": ca.Function("kbc7_Ma", [q, qd, rp], [dense(M), dense(a)], ["q", "qd", "rp"], ["M", "a"], opts),
         "energy": ca.Function("kbc7_energy", [q, qd, rp], [dense(K), dense(U)], ["q", "qd", "rp"], ["K", "U"], opts),
+        "tip": ca.Function("kbc7_tip", [x4, rp], [dense(tip), dense(ca.jacobian(tip, x4)), dense(l_c)],
+                           ["x", "rp"], ["tip", "J", "l_c"], opts),
     }
 
 
@@ -237,6 +246,7 @@ class Dynamics:
     _dyn: CFunction | _VMFunction
     _ma: CFunction | _VMFunction
     _energy: CFunction | _VMFunction
+    _tip: CFunction | _VMFunction
     library: Path | None = None
 
     @classmethod
@@ -251,8 +261,8 @@ class Dynamics:
         if so is not None:
             lib = ctypes.CDLL(str(so))
             return cls(p, True, CFunction(lib, funcs["dyn"]), CFunction(lib, funcs["Ma"]),
-                       CFunction(lib, funcs["energy"]), so)
-        return cls(p, False, _VMFunction(funcs["dyn"]), _VMFunction(funcs["Ma"]), _VMFunction(funcs["energy"]))
+                       CFunction(lib, funcs["energy"]), CFunction(lib, funcs["tip"]), so)
+        return cls(p, False, *(_VMFunction(funcs[k]) for k in ("dyn", "Ma", "energy", "tip")))
 
     def M_a(self, q, qd, roll=0.0, pitch=0.0) -> tuple[np.ndarray, np.ndarray]:
         """Mass matrix M (7×7) and nonlinear vector a (7) of eq. (56)."""
@@ -267,6 +277,11 @@ class Dynamics:
     def energy(self, q, qd, roll=0.0, pitch=0.0) -> tuple[float, float]:
         K, U = self._energy(q, qd, (roll, pitch))
         return float(K.ravel()[0]), float(U.ravel()[0])
+
+    def tip(self, x4, roll=0.0, pitch=0.0) -> tuple[np.ndarray, np.ndarray, float]:
+        """Tip position (3, eqs. (81)-(83)), its Jacobian over [θ0, d1, d2, d3] (3×4) and l_c (m)."""
+        tip, J, lc = self._tip(x4, (roll, pitch))
+        return tip.ravel(), J, float(lc.ravel()[0])
 
     def qdd(self, q, qd, F, roll=0.0, pitch=0.0) -> np.ndarray:
         """Joint accelerations M⁻¹(F − a) for generalized forces F (eq. (55): F = [-N τa, Fb, Fc, Fd, τw, 0, 0])."""

@@ -78,8 +78,8 @@ def _err(path: Path, key: str, msg: str) -> ConfigError:
     return ConfigError(f"{path}: {key}: {msg}")
 
 
-def _take(path: Path, tbl: dict, section: str, spec: dict[str, str]) -> dict[str, Any]:
-    """Check one table against ``spec`` (key -> 'float' | 'vec3' | 'vec5' | 'range' | 'str')."""
+def take_table(path: Path, tbl: dict, section: str, spec: dict[str, str]) -> dict[str, Any]:
+    """Check one table against ``spec`` (key -> 'float' | 'int' | 'vec3' | 'vec4' | 'vec5' | 'range' | 'str')."""
     if section not in tbl:
         raise _err(path, f"[{section}]", "missing section")
     sec = tbl[section]
@@ -99,12 +99,17 @@ def _take(path: Path, tbl: dict, section: str, spec: dict[str, str]) -> dict[str
                 raise _err(path, where, f"expected a string, got {type(v).__name__}")
             out[key] = v
             continue
+        if kind == "int":
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise _err(path, where, f"expected an integer, got {v!r}")
+            out[key] = v
+            continue
         if kind == "float":
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise _err(path, where, f"expected a finite number, got {v!r}")
             out[key] = float(v)
             continue
-        n = {"vec3": 3, "vec5": 5, "range": 2}[kind]
+        n = {"vec3": 3, "vec4": 4, "vec5": 5, "range": 2}[kind]
         if (not isinstance(v, list) or len(v) != n
                 or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) for x in v)):
             raise _err(path, where, f"expected an array of {n} finite numbers, got {v!r}")
@@ -129,15 +134,15 @@ def load_crane(path: str | Path) -> CraneParams:
     unknown = sorted(set(tbl) - sections)
     if unknown:
         raise _err(path, f"[{unknown[0]}]", f"unknown section (known: {', '.join(sorted(sections))})")
-    meta = _take(path, tbl, "meta", {"name": "str", "source": "str"})
-    geo = _take(path, tbl, "geometry", {k: "float" for k in _GEOMETRY})
+    meta = take_table(path, tbl, "meta", {"name": "str", "source": "str"})
+    geo = take_table(path, tbl, "geometry", {k: "float" for k in _GEOMETRY})
     ispec = {f"m_{b}": "float" for b in BODIES} | {f"I_{b}": "vec3" for b in BODIES}
     ispec |= {"m_payload": "float", "J_a": "float", "N": "float"}
-    ine = _take(path, tbl, "inertia", ispec)
-    act = _take(path, tbl, "actuators", {"b": "vec5", "deadzone": "vec5", "saturation": "vec5"})
-    strokes = _take(path, tbl, "strokes", {k: "range" for k in ("d1", "d2", "d3", "l8")})
-    init = _take(path, tbl, "initial", {k: "float" for k in ("theta0", "d1", "d2", "d3", "l8", "theta6", "theta7")})
-    env = _take(path, tbl, "environment", {"g": "float"})
+    ine = take_table(path, tbl, "inertia", ispec)
+    act = take_table(path, tbl, "actuators", {"b": "vec5", "deadzone": "vec5", "saturation": "vec5"})
+    strokes = take_table(path, tbl, "strokes", {k: "range" for k in ("d1", "d2", "d3", "l8")})
+    init = take_table(path, tbl, "initial", {k: "float" for k in ("theta0", "d1", "d2", "d3", "l8", "theta6", "theta7")})
+    env = take_table(path, tbl, "environment", {"g": "float"})
 
     for k in _POSITIVE_GEOMETRY:
         if geo[k] <= 0:
@@ -183,6 +188,37 @@ def load_crane(path: str | Path) -> CraneParams:
         act_b=act["b"], act_deadzone=act["deadzone"], act_saturation=act["saturation"],
         strokes=MappingProxyType(strokes), initial=MappingProxyType(init), g=env["g"],
     )
+
+
+CONTROLLER_SCHEMA = {
+    "trajectory": {k: "float" for k in ("x_rate", "x_until", "y_rate", "y_until", "z_rate", "z_until", "l_rate",
+                                        "l_from", "l_until", "scale")},
+    "modifier": {"mode": "str", "rho_x_per_s": "float", "rho_y_per_s": "float", "rho_z_per_s": "float",
+                 "rho_l_per_s": "float", "xi_x_bounds": "range", "xi_y_bounds": "range", "xi_z_bounds": "range",
+                 "xi_l_bounds": "range", "xi_initial": "vec4"},
+    "optimizer": {"kappa": "float", "i_max": "int", "delta_max_per_s": "vec4", "tolerance_m": "float"},
+}
+
+
+def load_controller_config(path: str | Path | None = None) -> dict:
+    """configs/controller.toml, checked like the crane file (file, key and expectation in errors)."""
+    path = Path(path) if path else default_config_path().parent.parent / "controller.toml"
+    try:
+        with open(path, "rb") as f:
+            tbl = tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    unknown = sorted(set(tbl) - set(CONTROLLER_SCHEMA))
+    if unknown:
+        raise _err(path, f"[{unknown[0]}]", f"unknown section (known: {', '.join(CONTROLLER_SCHEMA)})")
+    out = {sec: take_table(path, tbl, sec, spec) for sec, spec in CONTROLLER_SCHEMA.items()}
+    if out["modifier"]["mode"] not in ("off", "static", "selftune"):
+        raise _err(path, "[modifier] mode", f"expected off, static or selftune, got {out['modifier']['mode']!r}")
+    if out["optimizer"]["i_max"] < 1:
+        raise _err(path, "[optimizer] i_max", "must be >= 1")
+    return out
 
 
 def default_config_path() -> Path:

@@ -1,0 +1,76 @@
+"""Self-tuning anti-sway trajectory modifier: 7-DOF paper eqs. (63)-(78).
+
+Moves the tip target so that the payload, which hangs along the world vertical, lands on
+the desired deck-frame position despite the ship's roll Θr and pitch Φp:
+
+    x_dm = x_d + (1 + ξx) l_d tan Θr          (71)
+    y_dm = y_d + (1 + ξy) l_d tan Φp          (72)
+    z_dm = z_d + ξz                           (73)
+    l_dm = l_d / (cos Θr cos Φp) + ξl         (74)
+    θ6,dm = π/2,  θ7,dm = 0                    (67)-(70)
+
+Eq. (70) is missing: we read φ_offset = −Φp by symmetry with eq. (69), so θ7,dm = 0.
+Self-tuning, eqs. (75)-(78), per control step of length dt (rates per second):
+ξx steps by −ρx dt when sgn(e_x) = sgn(tan Θr) and ξx > ξx,min, by +ρx dt when the signs
+differ and ξx < ξx,max (ξy alike with Φp); ξz += e_z ρz dt and ξl += e_l ρl dt while inside
+their bounds. Error signs (our reading, consistent with section 4.1's text and Table 6):
+e_x, e_y = actual − desired payload position ("pulled too far along X_D" is positive);
+e_z, e_l = desired − actual tip height and cable length (a heavier crane sags, ξz grows).
+Modes: ``off`` (x_dm = x_d ..., no anti-sway), ``static`` (ξ fixed at its initial value,
+eqs. (63)-(66)), ``selftune``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MODES = ("off", "static", "selftune")
+
+
+def _sgn(x: float) -> int:
+    return int(x > 0) - int(x < 0)
+
+
+@dataclass
+class TrajectoryModifier:
+    mode: str
+    rho_per_s: np.ndarray          # ρx, ρy, ρz, ρl
+    bounds: np.ndarray             # 4×2 (min, max)
+    xi: np.ndarray = field(default_factory=lambda: np.zeros(4))
+
+    @classmethod
+    def from_config(cls, cfg: dict, mode: str | None = None) -> "TrajectoryModifier":
+        mode = mode or cfg["mode"]
+        if mode not in MODES:
+            raise ValueError(f"modifier mode {mode!r}: expected one of {', '.join(MODES)}")
+        return cls(mode, np.array([cfg["rho_x_per_s"], cfg["rho_y_per_s"], cfg["rho_z_per_s"], cfg["rho_l_per_s"]]),
+                   np.array([cfg["xi_x_bounds"], cfg["xi_y_bounds"], cfg["xi_z_bounds"], cfg["xi_l_bounds"]], float),
+                   np.array(cfg["xi_initial"], dtype=float))
+
+    def update(self, dt: float, roll: float, pitch: float, e: np.ndarray) -> None:
+        """Eqs. (75)-(78): one control step with errors e = [e_x, e_y, e_z, e_l] (m)."""
+        if self.mode != "selftune":
+            return
+        xi, lo, hi, rho = self.xi, self.bounds[:, 0], self.bounds[:, 1], self.rho_per_s * dt
+        for i, ang in ((0, roll), (1, pitch)):
+            same = _sgn(e[i]) == _sgn(math.tan(ang))
+            if same and xi[i] > lo[i]:
+                xi[i] -= rho[i]
+            elif not same and xi[i] < hi[i]:
+                xi[i] += rho[i]
+        for i in (2, 3):
+            if lo[i] < xi[i] < hi[i] or (xi[i] <= lo[i] and e[i] > 0) or (xi[i] >= hi[i] and e[i] < 0):
+                # eqs. (77)-(78) gate on the open interval; we also let ξ leave a bound inwards
+                # (as written, a ξ that reached its bound could never move again)
+                xi[i] += e[i] * rho[i]
+
+    def modify(self, xd: np.ndarray, roll: float, pitch: float) -> np.ndarray:
+        """Eqs. (71)-(74), (67)-(70): [x, y, z, l]_d (tip target and cable length) -> [x, y, z, l, θ6, θ7]_dm."""
+        x, y, z, l = xd
+        if self.mode == "off":
+            return np.array([x, y, z, l, math.pi / 2, 0.0])
+        xi = self.xi
+        return np.array([x + (1 + xi[0]) * l * math.tan(roll), y + (1 + xi[1]) * l * math.tan(pitch), z + xi[2],
+                         l / (math.cos(roll) * math.cos(pitch)) + xi[3], math.pi / 2, 0.0])

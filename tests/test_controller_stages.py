@@ -1,0 +1,122 @@
+"""Anti-sway stack stages (issue 5): desired trajectory (97)-(99), modifier (63)-(78), optimizer (79)-(86)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rt_controller.optimizer import TrajectoryOptimizer
+from rt_controller.params import ConfigError, load_controller_config
+from rt_controller.trajectory import DesiredTrajectory
+from rt_controller.trajectory_modifier import TrajectoryModifier
+
+CFG = load_controller_config()
+
+
+@pytest.mark.parametrize("t,expect", [
+    (0.0, [0, 0, 0, 0]), (5.0, [0.5, 0.5, 1.0, 0.0]), (10.0, [1.0, 1.0, 2.0, 0.0]), (12.0, [1.0, 1.2, 2.4, 0.0]),
+    (15.0, [1.0, 1.5, 2.4, 0.0]), (27.5, [1.0, 1.5, 2.4, 0.75]), (40.0, [1.0, 1.5, 2.4, 1.5]),
+])
+def test_desired_trajectory_hand_checked(t, expect):
+    pos, _ = DesiredTrajectory.from_config(CFG["trajectory"]).at(t)
+    assert pos == pytest.approx(expect, abs=1e-12)
+
+
+def test_desired_trajectory_rates_and_scale():
+    tr = DesiredTrajectory.from_config(CFG["trajectory"])
+    _, rate = tr.at(11.0)
+    assert rate == pytest.approx([0.0, 0.1, 0.2, 0.0])
+    _, rate = tr.at(25.0)
+    assert rate == pytest.approx([0.0, 0.0, 0.0, 0.1])
+    half = DesiredTrajectory.from_config({**CFG["trajectory"], "scale": 0.5})
+    assert half.at(40.0)[0] == pytest.approx([0.5, 0.75, 1.2, 0.75])
+    assert not DesiredTrajectory.from_config({**CFG["trajectory"], "scale": 0.0}).at(40.0)[0].any()
+
+
+def test_modifier_off_static_and_the_papers_compensation():
+    xd = np.array([5.5, 0.2, 1.1, 4.0])
+    off = TrajectoryModifier.from_config(CFG["modifier"], "off")
+    assert off.modify(xd, 0.02, 0.03) == pytest.approx([5.5, 0.2, 1.1, 4.0, math.pi / 2, 0.0])
+    st = TrajectoryModifier.from_config(CFG["modifier"], "static")
+    out = st.modify(xd, 0.02, 0.03)                       # eqs. (63)-(66) with ξ = 0
+    assert out[:4] == pytest.approx([5.5 + 4 * math.tan(0.02), 0.2 + 4 * math.tan(0.03), 1.1,
+                                     4.0 / (math.cos(0.02) * math.cos(0.03))])
+    st.update(0.01, 0.02, 0.03, np.array([0.1, 0.1, 0.1, 0.1]))
+    assert not st.xi.any()                                # static never tunes
+
+
+def test_selftune_steps_follow_eqs_75_to_78():
+    m = TrajectoryModifier.from_config(CFG["modifier"], "selftune")
+    dt = 0.01
+    # ξx = 0 < ξx,min: an error on the same side as tan Θr may not decrease it ...
+    m.update(dt, 0.02, 0.0, np.array([0.05, 0.0, 0.0, 0.0]))
+    assert m.xi[0] == 0.0
+    # ... and opposite signs increase it by ρx dt = 1e-4 (App. E's per-step value at 100 Hz)
+    m.update(dt, 0.02, 0.0, np.array([-0.05, 0.0, 0.0, 0.0]))
+    assert m.xi[0] == pytest.approx(1e-4)
+    m.xi[0] = 1.0
+    m.update(dt, 0.02, 0.0, np.array([0.05, 0.0, 0.0, 0.0]))
+    assert m.xi[0] == pytest.approx(1.0 - 1e-4)
+    m.xi[0] = 1.5
+    m.update(dt, 0.02, 0.0, np.array([-0.05, 0.0, 0.0, 0.0]))
+    assert m.xi[0] == 1.5                                # at ξx,max: no further increase
+    # ξz, ξl: proportional to the error, ρ dt = 1e-2 per m at 100 Hz
+    m.update(dt, 0.0, 0.0, np.array([0.0, 0.0, 0.02, -0.01]))
+    assert m.xi[2] == pytest.approx(2e-4) and m.xi[3] == pytest.approx(-1e-4)
+
+
+def test_bad_controller_config_is_named(tmp_path):
+    from rt_controller.params import default_config_path
+    src = (default_config_path().parent.parent / "controller.toml").read_text()
+    f = tmp_path / "c.toml"
+    f.write_text(src.replace('mode = "selftune"', 'mode = "magic"'))
+    with pytest.raises(ConfigError, match=r"c.toml: \[modifier\] mode: expected off, static or selftune"):
+        load_controller_config(f)
+    f.write_text(src.replace("i_max = 5", "i_max = 5.5"))
+    with pytest.raises(ConfigError, match=r"\[optimizer\] i_max: expected an integer"):
+        load_controller_config(f)
+
+
+@pytest.fixture(scope="module")
+def opt(crane_model):
+    return TrajectoryOptimizer(crane_model, CFG["optimizer"], crane_model.p.strokes)
+
+
+def test_optimizer_keeps_setpoints_when_the_tip_is_on_target(crane_model, opt):
+    q = crane_model.initial_q()
+    res = opt.solve(q[:4], crane_model.tip(q), 4.0, 0.0, 0.0, 0.01)
+    assert res.iterations == 0 and np.array_equal(res.x, q[:4]) and res.error_m < 1e-9
+    assert res.theta_w == pytest.approx(q[4], abs=1e-12)              # l8 = 4 m: the initial winch angle
+
+
+def test_optimizer_reaches_a_target_within_the_rate_limits(crane_model, opt):
+    q = crane_model.initial_q()
+    x = q[:4].copy()
+    target = crane_model.tip(q) + np.array([0.05, 0.03, 0.04])
+    dt = 0.01
+    for k in range(200):
+        res = opt.solve(x, target, 4.0, 0.0, 0.0, dt)
+        assert np.all(np.abs(res.x - x) <= 5 * 0.1 * dt + 1e-12)      # i_max · δ_max per step (eq. (86))
+        x = res.x
+        if res.error_m < 1e-3:
+            break
+    assert res.error_m < 1e-3 and k < 100, (k, res.error_m)
+    q2 = q.copy(); q2[:4] = x
+    assert crane_model.tip(q2) == pytest.approx(target, abs=1e-3)
+
+
+def test_optimizer_tracks_the_nominal_trajectory_at_100_hz(crane_model, opt):
+    """The tip follows x_d (eqs. (97)-(98)) to within 1 mm plus the rate limit's lag."""
+    tr = DesiredTrajectory.from_config(CFG["trajectory"])
+    q = crane_model.initial_q()
+    x = q[:4].copy()
+    tip0 = crane_model.tip(q)
+    worst = 0.0
+    for k in range(1, 2001):
+        pos, _ = tr.at(k * 0.01)
+        res = opt.solve(x, tip0 + pos[:3], 4.0 + pos[3], 0.0, 0.0, 0.01)
+        x = res.x
+        if k > 1500:                                          # after the moves (t > 15 s)
+            worst = max(worst, res.error_m)
+    assert worst < 1e-3, worst
