@@ -47,13 +47,14 @@ class Joint:
     xyz: tuple = (0.0, 0.0, 0.0)
     rpy: tuple = (0.0, 0.0, 0.0)
     axis: tuple = (0.0, 0.0, 1.0)
+    limits: tuple | None = None   # (lower, upper): a stroke end stop
 
 
 HALF_PI = math.pi / 2
 
 
 def crane_structure(geo: dict, inertia: dict, mounting: tuple[float, float, float],
-                    mass_scale: float = 1.0) -> tuple[list[Link], list[Joint]]:
+                    mass_scale: float = 1.0, strokes: dict | None = None) -> tuple[list[Link], list[Joint]]:
     """Links and joints of ship + crane (see the module docstring)."""
     g, I = geo, inertia
     ms = mass_scale
@@ -95,7 +96,8 @@ def crane_structure(geo: dict, inertia: dict, mounting: tuple[float, float, floa
         Joint("theta0", "revolute", "deck", "base"),
         Joint("theta1", "revolute", "base", "boom", xyz=(0.0, 0.0, g["l0"]), rpy=(-HALF_PI, 0.0, 0.0)),
         Joint("theta2", "revolute", "boom", "jib", xyz=(g["l1"], 0.0, 0.0)),
-        Joint("d3", "prismatic", "jib", "ext", xyz=(g["l2"], 0.0, 0.0), axis=(1, 0, 0)),
+        Joint("d3", "prismatic", "jib", "ext", xyz=(g["l2"], 0.0, 0.0), axis=(1, 0, 0),
+              limits=strokes["d3"] if strokes else None),
         Joint("theta_w", "revolute", "boom", "winch", xyz=(g["l1"] - g["lw_x"], -g["lw_y"], 0.0)),
         Joint("spin_s0", "revolute", "boom", "s0", xyz=(g["l1"] - g["ls0_x"], -g["ls0_y"], 0.0)),
         Joint("spin_s1", "revolute", "jib", "s1", xyz=(g["l2"] - g["ls1_x"], -g["ls1_y"], 0.0)),
@@ -105,9 +107,11 @@ def crane_structure(geo: dict, inertia: dict, mounting: tuple[float, float, floa
         Joint("theta7", "revolute", "uj1", "uj2", rpy=(HALF_PI, 0.0, 0.0)),
         Joint("l8", "prismatic", "uj2", "payload", axis=(1, 0, 0)),
         Joint("psi_b", "revolute", "base", "boom_barrel", xyz=(g["lb1_x"], 0.0, g["lb1_z"]), rpy=(-HALF_PI, 0.0, 0.0)),
-        Joint("d1", "prismatic", "boom_barrel", "boom_rod", xyz=(g["lb2"], 0.0, 0.0), axis=(1, 0, 0)),
+        Joint("d1", "prismatic", "boom_barrel", "boom_rod", xyz=(g["lb2"], 0.0, 0.0), axis=(1, 0, 0),
+              limits=strokes["d1"] if strokes else None),
         Joint("psi_c", "revolute", "boom", "jib_barrel", xyz=(g["l1"] - g["lc1_x"], g["lc1_y"], 0.0)),
-        Joint("d2", "prismatic", "jib_barrel", "jib_rod", xyz=(g["lc2"], 0.0, 0.0), axis=(1, 0, 0)),
+        Joint("d2", "prismatic", "jib_barrel", "jib_rod", xyz=(g["lc2"], 0.0, 0.0), axis=(1, 0, 0),
+              limits=strokes["d2"] if strokes else None),
     ]
     return links, joints
 
@@ -128,7 +132,8 @@ def to_urdf(links: list[Link], joints: list[Joint], name: str = "kbc7") -> str:
     for J in joints:
         out.append(f'  <joint name={quoteattr(J.name)} type="{J.kind}"><parent link={quoteattr(J.parent)}/>'
                    f'<child link={quoteattr(J.child)}/><origin xyz="{_f(J.xyz)}" rpy="{_f(J.rpy)}"/>'
-                   + (f'<axis xyz="{_f(J.axis)}"/><limit lower="-1e9" upper="1e9" effort="1e12" velocity="1e6"/>'
+                   + (f'<axis xyz="{_f(J.axis)}"/><limit lower="{(J.limits or (-1e9, 1e9))[0]!r}" '
+                      f'upper="{(J.limits or (-1e9, 1e9))[1]!r}" effort="1e12" velocity="1e6"/>'
                       f'<dynamics damping="0" friction="0"/>' if J.kind != "fixed" else "")
                    + "</joint>")
     out.append("</robot>\n")

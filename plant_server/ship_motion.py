@@ -8,9 +8,13 @@ papers' seaway (Hs 5 m, Tp 12.4 s; 7-DOF paper section 4.5, 9-DOF paper section 
 
 sampled at jittered frequencies ω_k and shifted to the encounter frequency of a ship at
 speed U heading μ into the sea, ωe = ω + ω² U cos μ / g. With 6 kt and 15° this puts the
-spectral peak at 0.093 Hz, the roll/pitch/yaw frequency the papers report. Per-DOF
-response amplitude operators are not modelled; instead each DOF is scaled so that its
-RMS over the calibration window equals Table 4. Values, rates and accelerations are
+spectral peak at 0.093 Hz, the roll/pitch/yaw frequency the papers report. ShipMo3D's
+response amplitude operators are replaced by one damped second-order ship response per
+DOF, |H(ωe)|² = 1 / ((1 − r²)² + (2ζr)²), r = ωe / ωe,peak (``response_damping`` ζ): a
+120 m frigate hardly follows waves much shorter than itself, so its motion is narrow-band
+around the encounter peak (without this, the raw wave tail near 1.5 rad/s would shake a
+4 m payload pendulum at resonance). Each DOF is then scaled so that its RMS over the
+calibration window equals Table 4. Values, rates and accelerations are
 exact derivatives of the same sum of sines.
 
 Conventions (protocol/SPEC.md section 2, 9-DOF paper eqs. (19)-(23)): surge positive
@@ -57,7 +61,7 @@ class ShipMotion(Protocol):
 SCHEMA = {
     "spectrum": {"hs_m": "float", "tp_s": "float", "ship_speed_kn": "float", "heading_deg": "float",
                  "omega_min": "float", "omega_max": "float", "n_components": "int", "calibration_s": "float",
-                 "seed": "int"},
+                 "seed": "int", "response_damping": "float"},
     "rms": {"surge_m": "float", "sway_m": "float", "heave_m": "float", "roll_deg": "float", "pitch_deg": "float",
             "yaw_deg": "float"},
     "mounting": {"x_B": "float", "y_B": "float", "z_B": "float"},
@@ -88,6 +92,9 @@ class SpectralShipMotion:
         n = sp["n_components"]
         targets = np.array([rms["surge_m"], rms["sway_m"], rms["heave_m"], math.radians(rms["roll_deg"]),
                             math.radians(rms["pitch_deg"]), math.radians(rms["yaw_deg"])])
+        speed, heading = sp["ship_speed_kn"] * KNOT, math.radians(sp["heading_deg"])
+        we_peak = encounter_frequency(2 * math.pi / sp["tp_s"], speed, heading)
+        zeta = sp["response_damping"]
         edges = np.linspace(sp["omega_min"], sp["omega_max"], n + 1)
         dw = edges[1] - edges[0]
         self.amp = np.zeros((6, n))
@@ -95,8 +102,11 @@ class SpectralShipMotion:
         self.phase = np.zeros((6, n))
         for i in range(6):
             w = edges[:-1] + rng.uniform(0, dw, n)          # jitter: no repetition every 2π/Δω
-            a = np.sqrt(2 * bretschneider(w, max(sp["hs_m"], 1e-12), sp["tp_s"]) * dw)
-            self.freq[i] = encounter_frequency(w, sp["ship_speed_kn"] * KNOT, math.radians(sp["heading_deg"]))
+            we = encounter_frequency(w, speed, heading)
+            r = we / we_peak
+            H2 = 1.0 / ((1 - r * r) ** 2 + (2 * zeta * r) ** 2)           # ship response (see module docstring)
+            a = np.sqrt(2 * bretschneider(w, max(sp["hs_m"], 1e-12), sp["tp_s"]) * H2 * dw)
+            self.freq[i] = we
             self.phase[i] = rng.uniform(0, 2 * math.pi, n)
             self.amp[i] = a
         # calibrate each DOF's RMS over [0, calibration_s]

@@ -33,7 +33,8 @@ from .geometry import PlaneGeometry, link_point
 from .ship_motion import BlockSampler, LevelDeck, ShipMotion, ShipSample
 
 PLANT_SCHEMA = {
-    "physics": {"rate_hz": "float", "solver_iterations": "int", "erp": "float", "constraint_max_force": "float"},
+    "physics": {"rate_hz": "float", "solver_iterations": "int", "erp": "float", "constraint_max_force": "float",
+                "stop_margin_m": "float"},
     "rope": {"stiffness_n_per_m": "float", "damping_ratio": "float", "relinearise_hz": "float", "belt_hz": "float"},
     "servo": {"position_gain": "float", "velocity_gain": "float", "max_force": "float"},
     "safety": {"hold_gain": "float", "hold_max_force": "float"},
@@ -128,7 +129,9 @@ class CraneTwin:
         self._relin_every = max(1, round(self.cfg["physics"]["rate_hz"] / rope["relinearise_hz"]))
 
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
-        links, joints = crane_structure(geo, ine, self.ship.mounting, self.pert.mass_scale)
+        mgn = self.cfg["physics"]["stop_margin_m"]
+        stops = {k: (lo - mgn, hi + mgn) for k, (lo, hi) in self.crane["strokes"].items()}
+        links, joints = crane_structure(geo, ine, self.ship.mounting, self.pert.mass_scale, stops)
         fd, urdf = tempfile.mkstemp(suffix=".urdf", prefix="kbc7_")
         with os.fdopen(fd, "w") as f:
             f.write(to_urdf(links, joints))

@@ -130,6 +130,7 @@ def build_functions(p: CraneParams) -> dict[str, ca.Function]:
     th5 = kin.fall_angle(x4[0], ang["theta1"], ang["theta2"], rp[0], rp[1], kin.SYM)
     tip = kin.tip_closed_form(p, x4[0], ang["theta1"], ang["theta2"], th5, x4[3], kin.SYM)
     l_c = kin.cable_length(p, ang["theta2"], th5, x4[3], kin.SYM)["l_c"]
+    th6_p, th7_p = kin.plumb_sway_angles(kin.frame6(p, x4, rp[0], rp[1], kin.SYM)[:3, :3], rp[0], rp[1], kin.SYM)
     opts = {"cse": True}
     dense = ca.densify
     return {
@@ -137,8 +138,9 @@ def build_functions(p: CraneParams) -> dict[str, ca.Function]:
                            ["q", "qd", "qdd", "rp", "rpd"], ["M", "a", "Mdot", "adot"], opts),
         "Ma": ca.Function("kbc7_Ma", [q, qd, rp], [dense(M), dense(a)], ["q", "qd", "rp"], ["M", "a"], opts),
         "energy": ca.Function("kbc7_energy", [q, qd, rp], [dense(K), dense(U)], ["q", "qd", "rp"], ["K", "U"], opts),
-        "tip": ca.Function("kbc7_tip", [x4, rp], [dense(tip), dense(ca.jacobian(tip, x4)), dense(l_c)],
-                           ["x", "rp"], ["tip", "J", "l_c"], opts),
+        "tip": ca.Function("kbc7_tip", [x4, rp], [dense(tip), dense(ca.jacobian(tip, x4)), dense(l_c),
+                                                   dense(ca.vertcat(th6_p, th7_p))],
+                           ["x", "rp"], ["tip", "J", "l_c", "sway_plumb"], opts),
     }
 
 
@@ -280,8 +282,12 @@ class Dynamics:
 
     def tip(self, x4, roll=0.0, pitch=0.0) -> tuple[np.ndarray, np.ndarray, float]:
         """Tip position (3, eqs. (81)-(83)), its Jacobian over [θ0, d1, d2, d3] (3×4) and l_c (m)."""
-        tip, J, lc = self._tip(x4, (roll, pitch))
+        tip, J, lc, _ = self._tip(x4, (roll, pitch))
         return tip.ravel(), J, float(lc.ravel()[0])
+
+    def plumb_sway(self, x4, roll=0.0, pitch=0.0) -> np.ndarray:
+        """θ6, θ7 (rad) of a rope hanging along the world vertical from the tip of [θ0, d1, d2, d3]."""
+        return self._tip(x4, (roll, pitch))[3].ravel()
 
     def qdd(self, q, qd, F, roll=0.0, pitch=0.0) -> np.ndarray:
         """Joint accelerations M⁻¹(F − a) for generalized forces F (eq. (55): F = [-N τa, Fb, Fc, Fd, τw, 0, 0])."""

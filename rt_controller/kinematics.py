@@ -46,13 +46,13 @@ from .params import CraneParams
 
 # --------------------------------------------------------------------------- math namespaces
 NUM = SimpleNamespace(
-    sin=math.sin, cos=math.cos, sqrt=math.sqrt, acos=math.acos, asin=math.asin, atan=math.atan,
+    sin=math.sin, cos=math.cos, sqrt=math.sqrt, acos=math.acos, asin=math.asin, atan=math.atan, atan2=math.atan2,
     mat=lambda rows: np.array(rows, dtype=float),
     vec=lambda *xs: np.array(xs, dtype=float),
     cross=np.cross, dot=lambda a, b: float(np.dot(a, b)),
 )
 SYM = SimpleNamespace(
-    sin=ca.sin, cos=ca.cos, sqrt=ca.sqrt, acos=ca.acos, asin=ca.asin, atan=ca.atan,
+    sin=ca.sin, cos=ca.cos, sqrt=ca.sqrt, acos=ca.acos, asin=ca.asin, atan=ca.atan, atan2=ca.atan2,
     mat=lambda rows: ca.vertcat(*[ca.horzcat(*r) for r in rows]),
     vec=lambda *xs: ca.vertcat(*xs),
     cross=ca.cross, dot=ca.dot,
@@ -235,6 +235,29 @@ def frames_dh(p: CraneParams, q, roll=0.0, pitch=0.0, o=NUM) -> tuple[dict, dict
     for body, (frame, off) in _cog_offsets(p).items():
         T["cog_" + body] = T[frame] @ translation(*off, o=o)
     return T, derived
+
+
+def frame6(p: CraneParams, x4, roll=0.0, pitch=0.0, o=NUM):
+    """^D T_6 (the tip frame) from [θ0, d1, d2, d3], Table 1 / eqs. (100)-(105)."""
+    ang = intermediate_angles(p, x4[1], x4[2], o)
+    th5 = fall_angle(x4[0], ang["theta1"], ang["theta2"], roll, pitch, o)
+    T = dh(x4[0], p.l0, 0.0, -HALF_PI, o)
+    for link in ((ang["theta1"], 0.0, p.l1, 0.0), (ang["theta2"], 0.0, p.l2, 0.0), (0.0, 0.0, x4[3], 0.0),
+                 (-HALF_PI, 0.0, p.l4, 0.0), (th5, 0.0, p.r_2, 0.0)):
+        T = T @ dh(*link, o=o)
+    return T
+
+
+def plumb_sway_angles(R_D6, roll, pitch, o=NUM):
+    """θ6, θ7 at which the rope hangs along the world vertical (eqs. (67)-(70), general form).
+
+    The rope's direction in frame 6 is (cθ6 cθ7, sθ6 cθ7, sθ7) (Table 1: R_z(θ6) R_x(90°) R_z(θ7));
+    setting it to gravity seen from frame 6 gives θ7 = asin(g_z), θ6 = atan2(g_y, g_x). At θ0 = 0
+    this is the paper's θ6,dm = π/2 and |θ7,dm| = |Φp| (eq. (68) with φ_offset = 0; eq. (70) is missing).
+    """
+    up = gravity_up(roll, pitch, o)
+    g6 = -(R_D6.T @ up)
+    return o.atan2(g6[1], g6[0]), o.asin(g6[2])
 
 
 def tip_closed_form(p: CraneParams, theta0, theta1, theta2, theta5, d3, o=NUM):

@@ -109,7 +109,7 @@ def take_table(path: Path, tbl: dict, section: str, spec: dict[str, str]) -> dic
                 raise _err(path, where, f"expected a finite number, got {v!r}")
             out[key] = float(v)
             continue
-        n = {"vec3": 3, "vec4": 4, "vec5": 5, "range": 2}[kind]
+        n = {"vec3": 3, "vec4": 4, "vec5": 5, "vec7": 7, "range": 2}[kind]
         if (not isinstance(v, list) or len(v) != n
                 or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) for x in v)):
             raise _err(path, where, f"expected an array of {n} finite numbers, got {v!r}")
@@ -197,6 +197,8 @@ CONTROLLER_SCHEMA = {
                  "rho_l_per_s": "float", "xi_x_bounds": "range", "xi_y_bounds": "range", "xi_z_bounds": "range",
                  "xi_l_bounds": "range", "xi_initial": "vec4"},
     "optimizer": {"kappa": "float", "i_max": "int", "delta_max_per_s": "vec4", "tolerance_m": "float"},
+    "smc": {k: "vec7" for k in ("lambda", "k_alpha", "phi_alpha", "k_beta", "phi_beta")},
+    "reference": {"omega": "float", "zeta": "float"},
 }
 
 

@@ -7,9 +7,12 @@ the desired deck-frame position despite the ship's roll Θr and pitch Φp:
     y_dm = y_d + (1 + ξy) l_d tan Φp          (72)
     z_dm = z_d + ξz                           (73)
     l_dm = l_d / (cos Θr cos Φp) + ξl         (74)
-    θ6,dm = π/2,  θ7,dm = 0                    (67)-(70)
+    θ6,dm, θ7,dm = the rope hanging plumb      (67)-(70)
 
-Eq. (70) is missing: we read φ_offset = −Φp by symmetry with eq. (69), so θ7,dm = 0.
+Eq. (70) is missing. Eqs. (67)-(69) say θ6,dm is the angle that aligns the rope with
+gravity (π/2, because θ5 keeps X6 level); we take both sway targets as the angles of a
+plumb rope from the tip (kinematics.plumb_sway_angles), which is eq. (68) with
+φ_offset = 0 at θ0 = 0 (θ7,dm = −Φp with Table 1's axis directions). The stack supplies them; ``modify`` passes them on.
 Self-tuning, eqs. (75)-(78), per control step of length dt (rates per second):
 ξx steps by −ρx dt when sgn(e_x) = sgn(tan Θr) and ξx > ξx,min, by +ρx dt when the signs
 differ and ξx < ξx,max (ξy alike with Φp); ξz += e_z ρz dt and ξl += e_l ρl dt while inside
@@ -66,11 +69,14 @@ class TrajectoryModifier:
                 # (as written, a ξ that reached its bound could never move again)
                 xi[i] += e[i] * rho[i]
 
-    def modify(self, xd: np.ndarray, roll: float, pitch: float) -> np.ndarray:
-        """Eqs. (71)-(74), (67)-(70): [x, y, z, l]_d (tip target and cable length) -> [x, y, z, l, θ6, θ7]_dm."""
+    def modify(self, xd: np.ndarray, roll: float, pitch: float, sway_plumb=(math.pi / 2, 0.0)) -> np.ndarray:
+        """Eqs. (71)-(74), (67)-(70): [x, y, z, l]_d (tip target and cable length) -> [x, y, z, l, θ6, θ7]_dm.
+
+        With the modifier off the sway targets are the deck-frame vertical (π/2, 0): no
+        compensation of the ship's tilt at all."""
         x, y, z, l = xd
         if self.mode == "off":
             return np.array([x, y, z, l, math.pi / 2, 0.0])
         xi = self.xi
         return np.array([x + (1 + xi[0]) * l * math.tan(roll), y + (1 + xi[1]) * l * math.tan(pitch), z + xi[2],
-                         l / (math.cos(roll) * math.cos(pitch)) + xi[3], math.pi / 2, 0.0])
+                         l / (math.cos(roll) * math.cos(pitch)) + xi[3], sway_plumb[0], sway_plumb[1]])

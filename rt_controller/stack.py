@@ -1,0 +1,129 @@
+"""The anti-sway stack of the 7-DOF paper (Fig. 8), one control step at a time.
+
+    desired trajectory (97)-(99) -> trajectory modifier (63)-(78) -> Gauss-Newton optimizer
+    (79)-(86) + winch setpoint (8) -> reference filter -> sliding mode controller (90)-(96)
+
+A function of measurements and its own state only (no sockets, no clocks): the same code
+runs in NRT, SRT, HRT and in tests. Time enters as the measurement's simulation time.
+The reference filter (ours, configs/controller.toml [reference]) turns the optimizer's
+rate-limited setpoints into the smooth q_d, q̇_d, q̈_d, q⃛_d the SMC differentiates.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import expm
+
+from .optimizer import TrajectoryOptimizer
+from .smc import SlidingModeController, SmcGains
+from .trajectory import DesiredTrajectory
+from .trajectory_modifier import TrajectoryModifier
+
+
+@dataclass
+class Measurement:
+    """What the controller knows at a tick (from STATE): SI units, deck frame."""
+
+    t: float
+    q: np.ndarray
+    qd: np.ndarray
+    f_applied: np.ndarray
+    roll: float
+    pitch: float
+    roll_rate: float
+    pitch_rate: float
+
+
+@dataclass
+class StackOutput:
+    efforts: np.ndarray            # [τa, Fb, Fc, Fd, τw] before the loop's safety clamp
+    q_d: np.ndarray                # filtered setpoints (7)
+    x_d: np.ndarray                # desired tip x, y, z and cable length (deck frame)
+    x_dm: np.ndarray               # modified targets (eqs. (71)-(74))
+    xi: np.ndarray                 # ξx, ξy, ξz, ξl
+    payload_desired: np.ndarray    # deck frame: below the desired tip by l_d
+    payload: np.ndarray            # deck frame, from the measured q (kinematics)
+    opt_error_m: float
+
+
+class ReferenceFilter:
+    """Critically damped 2nd-order filter per coordinate, exact discretisation for a held input."""
+
+    def __init__(self, omega: float, zeta: float, x0: np.ndarray) -> None:
+        self.w, self.z = omega, zeta
+        self.x = np.array(x0, dtype=float)
+        self.v = np.zeros_like(self.x)
+        self.r_prev = self.x.copy()
+        self._dt = None
+
+    def _matrices(self, dt: float) -> None:
+        A = np.array([[0.0, 1.0], [-self.w**2, -2 * self.z * self.w]])
+        B = np.array([0.0, self.w**2])
+        big = np.zeros((3, 3))
+        big[:2, :2], big[:2, 2] = A * dt, B * dt
+        E = expm(big)
+        self._Phi, self._Gam, self._dt = E[:2, :2], E[:2, 2], dt
+
+    def step(self, r: np.ndarray, dt: float):
+        if dt != self._dt:
+            self._matrices(dt)
+        P, G = self._Phi, self._Gam
+        x = P[0, 0] * self.x + P[0, 1] * self.v + G[0] * r
+        v = P[1, 0] * self.x + P[1, 1] * self.v + G[1] * r
+        self.x, self.v = x, v
+        acc = self.w**2 * (r - x) - 2 * self.z * self.w * v
+        rd = (r - self.r_prev) / dt
+        self.r_prev = np.array(r, dtype=float)
+        jerk = self.w**2 * (rd - v) - 2 * self.z * self.w * acc
+        return x.copy(), v.copy(), acc, jerk
+
+
+class AntiSwayStack:
+    def __init__(self, model, cfg: dict, modifier: str | None = None, scale: float | None = None) -> None:
+        self.model = model
+        self.cfg = cfg
+        traj = dict(cfg["trajectory"])
+        if scale is not None:
+            traj["scale"] = scale
+        self.trajectory = DesiredTrajectory.from_config(traj)
+        self.modifier = TrajectoryModifier.from_config(cfg["modifier"], modifier)
+        self.optimizer = TrajectoryOptimizer(model, cfg["optimizer"], model.p.strokes)
+        self.smc = SlidingModeController(model, SmcGains.from_config(cfg["smc"], model.p.act_b))
+        self.started = False
+
+    def reset(self, m: Measurement) -> None:
+        """Start the trajectory at the measured configuration (tip, cable length)."""
+        q = np.asarray(m.q, dtype=float)
+        self.t0 = m.t
+        self.tip0 = self.model.tip(q, m.roll, m.pitch)
+        self.l8_0 = self.model.derived(q, m.roll, m.pitch)["l8"]
+        self.x_prev = q[:4].copy()
+        q_d0 = np.concatenate([q[:5], [math.pi / 2, 0.0]])
+        self.ref = ReferenceFilter(self.cfg["reference"]["omega"], self.cfg["reference"]["zeta"], q_d0)
+        self.modifier.xi = np.array(self.cfg["modifier"]["xi_initial"], dtype=float)
+        self.started = True
+
+    def step(self, m: Measurement, dt: float) -> StackOutput:
+        if not self.started:
+            self.reset(m)
+        model = self.model
+        q = np.asarray(m.q, dtype=float)
+        pos, _ = self.trajectory.at(m.t - self.t0)
+        x_d = np.concatenate([self.tip0 + pos[:3], [self.l8_0 + pos[3]]])
+        # errors for self-tuning (signs in trajectory_modifier's docstring)
+        payload = model.payload(q, m.roll, m.pitch)
+        tip = model.tip(q, m.roll, m.pitch)
+        l8 = model.derived(q, m.roll, m.pitch)["l8"]
+        e = np.array([payload[0] - x_d[0], payload[1] - x_d[1], x_d[2] - tip[2], x_d[3] - l8])
+        self.modifier.update(dt, m.roll, m.pitch, e)
+        x_dm = self.modifier.modify(x_d, m.roll, m.pitch, model.dyn.plumb_sway(self.x_prev, m.roll, m.pitch))
+        res = self.optimizer.solve(self.x_prev, x_dm[:3], x_dm[3], m.roll, m.pitch, dt)
+        self.x_prev = res.x
+        raw = np.concatenate([res.x, [res.theta_w, x_dm[4], x_dm[5]]])
+        ref = self.ref.step(raw, dt)
+        out = self.smc.step(q, m.qd, m.f_applied, ref, m.roll, m.pitch, m.roll_rate, m.pitch_rate)
+        payload_desired = np.array([x_d[0], x_d[1], x_d[2] - x_d[3]])
+        return StackOutput(out.efforts, ref[0], x_d, x_dm[:4], self.modifier.xi.copy(), payload_desired, payload,
+                           res.error_m)
