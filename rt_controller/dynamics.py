@@ -131,6 +131,9 @@ def build_functions(p: CraneParams) -> dict[str, ca.Function]:
     tip = kin.tip_closed_form(p, x4[0], ang["theta1"], ang["theta2"], th5, x4[3], kin.SYM)
     l_c = kin.cable_length(p, ang["theta2"], th5, x4[3], kin.SYM)["l_c"]
     th6_p, th7_p = kin.plumb_sway_angles(kin.frame6(p, x4, rp[0], rp[1], kin.SYM)[:3, :3], rp[0], rp[1], kin.SYM)
+    # tip, payload (deck frame) and l8 at a full configuration: the stack's feedback
+    Qk, der = kin.frames_dq(p, q, rp[0], rp[1], kin.SYM)
+    kin7 = [kin.dq_position(Qk["6"], kin.SYM), kin.dq_position(Qk["9"], kin.SYM), der["l8"]]
     opts = {"cse": True}
     dense = ca.densify
     return {
@@ -141,6 +144,8 @@ def build_functions(p: CraneParams) -> dict[str, ca.Function]:
         "tip": ca.Function("kbc7_tip", [x4, rp], [dense(tip), dense(ca.jacobian(tip, x4)), dense(l_c),
                                                    dense(ca.vertcat(th6_p, th7_p))],
                            ["x", "rp"], ["tip", "J", "l_c", "sway_plumb"], opts),
+        "kin7": ca.Function("kbc7_kin7", [q, rp], [dense(v) for v in kin7], ["q", "rp"], ["tip", "payload", "l8"],
+                            opts),
     }
 
 
@@ -249,6 +254,7 @@ class Dynamics:
     _ma: CFunction | _VMFunction
     _energy: CFunction | _VMFunction
     _tip: CFunction | _VMFunction
+    _kin7: CFunction | _VMFunction
     library: Path | None = None
 
     @classmethod
@@ -263,8 +269,8 @@ class Dynamics:
         if so is not None:
             lib = ctypes.CDLL(str(so))
             return cls(p, True, CFunction(lib, funcs["dyn"]), CFunction(lib, funcs["Ma"]),
-                       CFunction(lib, funcs["energy"]), CFunction(lib, funcs["tip"]), so)
-        return cls(p, False, *(_VMFunction(funcs[k]) for k in ("dyn", "Ma", "energy", "tip")))
+                       CFunction(lib, funcs["energy"]), CFunction(lib, funcs["tip"]), CFunction(lib, funcs["kin7"]), so)
+        return cls(p, False, *(_VMFunction(funcs[k]) for k in ("dyn", "Ma", "energy", "tip", "kin7")))
 
     def M_a(self, q, qd, roll=0.0, pitch=0.0) -> tuple[np.ndarray, np.ndarray]:
         """Mass matrix M (7×7) and nonlinear vector a (7) of eq. (56)."""
@@ -284,6 +290,11 @@ class Dynamics:
         """Tip position (3, eqs. (81)-(83)), its Jacobian over [θ0, d1, d2, d3] (3×4) and l_c (m)."""
         tip, J, lc, _ = self._tip(x4, (roll, pitch))
         return tip.ravel(), J, float(lc.ravel()[0])
+
+    def kin7(self, q, roll=0.0, pitch=0.0) -> tuple[np.ndarray, np.ndarray, float]:
+        """(tip, payload) in the deck frame (m) and l8 (m) at configuration q, in one compiled call."""
+        tip, pay, l8 = self._kin7(q, (roll, pitch))
+        return tip.ravel(), pay.ravel(), float(l8.ravel()[0])
 
     def plumb_sway(self, x4, roll=0.0, pitch=0.0) -> np.ndarray:
         """θ6, θ7 (rad) of a rope hanging along the world vertical from the tip of [θ0, d1, d2, d3]."""

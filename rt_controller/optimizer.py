@@ -28,6 +28,17 @@ class OptimizerResult:
     iterations: int
 
 
+def _pinv_solve(Jf: np.ndarray, F: np.ndarray, J: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """∇f⁺ f: a direct solve when the 4×4 system is regular; at x = x' (the f4 row vanishes)
+    the pseudo-inverse is the minimum-norm solution Jᵀ(J Jᵀ)⁻¹ r of the three tip rows."""
+    if np.any(Jf[3]):
+        try:
+            return np.linalg.solve(Jf, F)
+        except np.linalg.LinAlgError:
+            return np.linalg.pinv(Jf) @ F
+    return J.T @ np.linalg.solve(J @ J.T, r)
+
+
 class TrajectoryOptimizer:
     def __init__(self, model, cfg: dict, strokes: dict) -> None:
         self.tip = model.dyn.tip
@@ -55,7 +66,7 @@ class TrajectoryOptimizer:
             grad_f4 = 2.0 * (x - x_prev)
             F = np.concatenate([r, [float((x - x_prev) @ (x - x_prev))]])
             Jf = np.vstack([J, grad_f4])
-            delta = -self.kappa * (np.linalg.pinv(Jf) @ F)                 # eq. (80), pseudo-inverse
+            delta = -self.kappa * _pinv_solve(Jf, F, J, r)                # eq. (80), pseudo-inverse
             delta = np.clip(delta, -dmax, dmax)                            # eq. (86)
             x = np.clip(x + delta, self.lo, self.hi)                       # eq. (79)
         else:

@@ -46,6 +46,7 @@ class StackOutput:
     payload_desired: np.ndarray    # deck frame: below the desired tip by l_d
     payload: np.ndarray            # deck frame, from the measured q (kinematics)
     opt_error_m: float
+    l8: float = math.nan           # measured cable length below the sheave
 
 
 class ReferenceFilter:
@@ -97,8 +98,7 @@ class AntiSwayStack:
         """Start the trajectory at the measured configuration (tip, cable length)."""
         q = np.asarray(m.q, dtype=float)
         self.t0 = m.t
-        self.tip0 = self.model.tip(q, m.roll, m.pitch)
-        self.l8_0 = self.model.derived(q, m.roll, m.pitch)["l8"]
+        self.tip0, _, self.l8_0 = self.model.dyn.kin7(q, m.roll, m.pitch)
         self.x_prev = q[:4].copy()
         q_d0 = np.concatenate([q[:5], [math.pi / 2, 0.0]])
         self.ref = ReferenceFilter(self.cfg["reference"]["omega"], self.cfg["reference"]["zeta"], q_d0)
@@ -113,9 +113,7 @@ class AntiSwayStack:
         pos, _ = self.trajectory.at(m.t - self.t0)
         x_d = np.concatenate([self.tip0 + pos[:3], [self.l8_0 + pos[3]]])
         # errors for self-tuning (signs in trajectory_modifier's docstring)
-        payload = model.payload(q, m.roll, m.pitch)
-        tip = model.tip(q, m.roll, m.pitch)
-        l8 = model.derived(q, m.roll, m.pitch)["l8"]
+        tip, payload, l8 = model.dyn.kin7(q, m.roll, m.pitch)
         e = np.array([payload[0] - x_d[0], payload[1] - x_d[1], x_d[2] - tip[2], x_d[3] - l8])
         self.modifier.update(dt, m.roll, m.pitch, e)
         x_dm = self.modifier.modify(x_d, m.roll, m.pitch, model.dyn.plumb_sway(self.x_prev, m.roll, m.pitch))
@@ -126,4 +124,4 @@ class AntiSwayStack:
         out = self.smc.step(q, m.qd, m.f_applied, ref, m.roll, m.pitch, m.roll_rate, m.pitch_rate)
         payload_desired = np.array([x_d[0], x_d[1], x_d[2] - x_d[3]])
         return StackOutput(out.efforts, ref[0], x_d, x_dm[:4], self.modifier.xi.copy(), payload_desired, payload,
-                           res.error_m)
+                           res.error_m, l8)

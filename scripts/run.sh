@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # README's main command: plant + controller as two processes, default 7-DOF scenario.
 source "$(dirname "$0")/_venv.sh"
-if ! python -c "import rt_controller.run" 2>/dev/null; then
+if ! command -v crane-run >/dev/null; then
   cat >&2 <<'MSG'
 crane-run is not built yet: the real-time controller (issue 5) does not exist in this
 checkout. What exists today:
@@ -12,4 +12,4 @@ No run was started.
 MSG
   exit 3
 fi
-exec crane-run --scenario s1-nominal --out runs/latest "$@"
+exec crane-run --scenario s1-nominal --mode nrt --out runs/latest "$@"

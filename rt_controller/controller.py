@@ -1,0 +1,426 @@
+"""The controller process: a fixed-rate loop around the anti-sway stack, speaking protocol v1.
+
+Scheduling (the loop holds no control maths; that is rt_controller.stack):
+  * the deadlines are phase-aligned to the plant's STATE stream (first deadline
+    ``phase_offset_s`` after the first STATE of the run; one host, one monotonic clock);
+  * absolute deadlines on CLOCK_MONOTONIC; the loop sleeps (asyncio, uvloop: 1 ms timer
+    resolution) until ``spin_margin_s`` before the deadline, then spins, draining the UDP
+    socket directly so that states arriving during the spin are seen; every tick yields to
+    the event loop once so the TCP session is served even at 1 kHz;
+  * on an overrun the missed cycles are skipped and counted, never caught up in a burst;
+  * a tick is a deadline miss when it finishes after its deadline or has no fresh state.
+NRT: no clock; each STATE is answered as soon as the stack has run.
+Safety: efforts are clamped to the plant's ACCEPT limits; a non-finite result is never
+sent (the last good command is repeated with flag HOLD, counted, logged); no fresh state
+for ``state_timeout`` periods stops commanding and is reported.
+"""
+from __future__ import annotations
+
+import asyncio
+import csv
+import ctypes
+import gc
+import json
+import logging
+import math
+import os
+import socket
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import protocol as proto
+from protocol import CommandFlag, Mode, Role
+
+from .model import CraneModel
+from .params import load_controller_config
+from .stack import AntiSwayStack, Measurement
+from .timing import TickStats
+
+log = logging.getLogger("crane-controller")
+MODEL = proto.MODELS["kbc7"]
+
+
+@dataclass
+class RunOptions:
+    plant: tuple[str, int]
+    mode: str = "srt"
+    rate_hz: float = 100.0
+    scenario: str = "s1-nominal"
+    modifier: str | None = None
+    duration_s: float = 100.0
+    key: bytes | None = None
+    command_timeout_s: float | None = None   # default 3 control periods (issue 4), NRT 1 s
+    state_timeout_periods: int = 3
+    spin_margin_s: float = 0.0015
+    phase_offset_frac: float = 0.2           # tick 0.2 periods after a STATE arrives: more than the
+                                             # plant's send jitter (measured +-0.6 ms at 100 Hz)
+    rt_priority: int = 80
+    cpu: int | None = None
+    out: Path | None = None
+    progress: bool = True
+    trajectory_scale: float | None = None
+    stall_at_s: float | None = None          # test hook: block one tick this long (forced deadline miss)
+    stall_ms: float = 0.0
+
+
+def realtime_knobs(priority: int, cpu: int | None) -> dict:
+    """Try SCHED_FIFO, CPU affinity, mlockall; report what was granted (none is required)."""
+    out = {}
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        out["sched_fifo"] = f"granted (priority {priority})"
+    except (AttributeError, PermissionError, OSError) as exc:
+        out["sched_fifo"] = f"denied ({exc.__class__.__name__})"
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            out["cpu_affinity"] = f"granted (cpu {cpu})"
+        except (AttributeError, OSError) as exc:
+            out["cpu_affinity"] = f"denied ({exc.__class__.__name__})"
+    else:
+        out["cpu_affinity"] = "not requested"
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        ok = libc.mlockall(3) == 0                       # MCL_CURRENT | MCL_FUTURE
+        out["mlockall"] = "granted" if ok else f"denied (errno {ctypes.get_errno()})"
+    except OSError as exc:
+        out["mlockall"] = f"denied ({exc})"
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    out["gc"] = "disabled in the loop (frozen heap)"
+    return out
+
+
+class _Udp(asyncio.DatagramProtocol):
+    def __init__(self, app: "Controller") -> None:
+        self.app = app
+
+    def datagram_received(self, data, addr) -> None:
+        self.app.on_datagram(data)
+
+
+class _Tcp(asyncio.Protocol):
+    def __init__(self, app: "Controller") -> None:
+        self.app = app
+
+    def data_received(self, data) -> None:
+        self.app.session.receive_data(data)
+        try:
+            while (m := self.app.session.next_event()) is not None:
+                self.app.on_session(m)
+        except proto.ProtocolError as exc:
+            log.error("session error: %s", exc)
+            self.app.lost = "session protocol error"
+
+    def connection_lost(self, exc) -> None:
+        if not self.app.finished:
+            self.app.lost = "plant closed the session"
+
+
+class Controller:
+    def __init__(self, opt: RunOptions, model: CraneModel | None = None) -> None:
+        self.opt = opt
+        self.cfg = load_controller_config()
+        self.model = model or CraneModel.from_config(dynamics="compiled")
+        self.stack = AntiSwayStack(self.model, self.cfg, opt.modifier, opt.trajectory_scale)
+        self.session = proto.Session(Role.CONTROLLER, opt.key)
+        self.stats = TickStats()
+        self.rx: proto.DataReceiver | None = None
+        self.latest: proto.State | None = None
+        self.latest_recv_ns = 0
+        self.lost: str | None = None
+        self.plant_stops: list[str] = []
+        self.rows: list[tuple] = []
+        self.sat = np.array(self.model.p.act_saturation)
+        self.last_cmd_u: np.ndarray | None = None
+        self._msgs: asyncio.Queue = asyncio.Queue()
+        self.seq = proto.SequenceCounter()
+        self.knobs: dict = {}
+        self.finished = False
+
+    # ---------------------------------------------------------------- I/O callbacks
+    def on_datagram(self, data: bytes) -> None:
+        if self.rx is None:
+            return
+        st = self.rx.receive(data)
+        if st is not None:
+            self.latest, self.latest_recv_ns = st, time.monotonic_ns()
+
+    def on_session(self, msg) -> None:
+        if isinstance(msg, proto.Stop):
+            log.warning("plant stopped the session: %s", msg.reason)
+            self.plant_stops.append(msg.reason)
+        self._msgs.put_nowait(msg)
+
+    def _drain_udp(self) -> None:
+        sock = self._udp_sock
+        while True:
+            try:
+                data = sock.recv(2048, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            self.on_datagram(data)
+
+    async def _expect(self, kind, timeout: float):
+        end = time.monotonic() + timeout
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"no {kind.__name__.upper()} from the plant within {timeout} s")
+            msg = await asyncio.wait_for(self._msgs.get(), left)
+            if isinstance(msg, (proto.Reject, proto.Error)):
+                raise RuntimeError(f"plant refused: {msg.reason}: {msg.detail}")
+            if isinstance(msg, kind):
+                return msg
+
+    # ---------------------------------------------------------------- run
+    async def run(self) -> dict:
+        o = self.opt
+        loop = asyncio.get_running_loop()
+        for attempt in range(200):
+            try:
+                self._tcp, _ = await loop.create_connection(lambda: _Tcp(self), *o.plant)
+                break
+            except OSError:
+                await asyncio.sleep(0.1)
+        else:
+            raise ConnectionError(f"plant not reachable at {o.plant[0]}:{o.plant[1]}")
+        # our own socket: uvloop serves it, and the spin phase drains it directly (uvloop's
+        # transport exposes only a pseudo-socket without recv())
+        self._udp_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._udp_sock.bind((o.plant[0], 0))
+        self._udp_sock.setblocking(False)
+        self._udp, _ = await loop.create_datagram_endpoint(lambda: _Udp(self), sock=self._udp_sock)
+        self._tcp.write(self.session.send(proto.Hello(proto.PROTOCOL_VERSION, "controller", "kbc7", MODEL.dof_names,
+                                                      "effort", o.rate_hz, "rt_controller")))
+        acc = await self._expect(proto.Accept, 10.0)
+        self.rx = proto.DataReceiver(proto.State, MODEL, acc.session_id, o.key)
+        self._plant_data = (o.plant[0], acc.data_port)
+        self.lim_lo, self.lim_hi = np.array(acc.u_min), np.array(acc.u_max)
+        period = 1.0 / o.rate_hz
+        timeout = o.command_timeout_s or (1.0 if o.mode == "nrt" else 3 * period)
+        self._tcp.write(self.session.send(proto.Configure(o.mode, self._udp.get_extra_info("sockname")[1], o.rate_hz,
+                                                          timeout, o.scenario)))
+        await self._expect(proto.Accept, 60.0)
+        await self._warm_up(period)
+        self.knobs = realtime_knobs(o.rt_priority, o.cpu) if o.mode != "nrt" else {"mode": "nrt: no RT knobs"}
+        for k, v in self.knobs.items():
+            log.info("real-time knob %s: %s", k, v)
+        self._tcp.write(self.session.send(proto.Start()))
+        t_start = time.monotonic()
+        try:
+            if o.mode == "nrt":
+                await self._run_nrt(period)
+            else:
+                await self._run_fixed_rate(period)
+        finally:
+            self.finished = True
+            gc.enable()
+            try:
+                if self.session.state.value == "RUNNING":
+                    self._tcp.write(self.session.send(proto.Stop("run finished")))
+                self._tcp.write(self.session.send(proto.Error("operator", "run finished")))
+            except proto.ProtocolError:
+                pass
+            await asyncio.sleep(0.05)
+            self._tcp.close()
+            self._udp.close()
+        return self.summary(time.monotonic() - t_start)
+
+    async def _warm_up(self, period: float, steps: int = 200) -> None:
+        """Run a throwaway stack on the plant's READY-state stream before START, so that first
+        calls (lazy imports, compiled-code page faults, filter matrices) are not paid in the loop."""
+        end = time.monotonic() + 10.0
+        while self.latest is None and time.monotonic() < end:
+            self._drain_udp()
+            await asyncio.sleep(0.005)
+        if self.latest is None:
+            raise TimeoutError("no STATE from the plant before START")
+        spare = AntiSwayStack(self.model, self.cfg, self.opt.modifier, self.opt.trajectory_scale)
+        meas = self._measure(self.latest)
+        t0 = time.monotonic()
+        for k in range(steps):
+            spare.step(Measurement(meas.t + k * period, *list(vars(meas).values())[1:]), period)
+        self.stack.step(meas, period)          # and the real one, then restart it at the first live state
+        self.stack.started = False
+        log.info("warm-up: %d stack steps in %.1f ms", steps, (time.monotonic() - t0) * 1e3)
+
+    def _measure(self, st: proto.State) -> Measurement:
+        return Measurement(st.t, np.array(st.q), np.array(st.qd), np.array(st.f_applied), st.imu.rpy[0],
+                           st.imu.rpy[1], st.imu.rpy_rate[0], st.imu.rpy_rate[1])
+
+    def _tick(self, st: proto.State, dt: float, now_ns: int, late_us: float, deadline_ns: int | None) -> None:
+        """One stack step on state ``st`` and one COMMAND; timing recorded."""
+        t0 = time.monotonic_ns()
+        meas = self._measure(st)
+        try:
+            out = self.stack.step(meas, dt)
+            u = out.efforts
+            ok = bool(np.all(np.isfinite(u)))
+        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            log.error("stack failed at t=%.3f: %s", st.t, exc)
+            out, ok = None, False
+        flags = 0
+        if not ok:
+            self.stats.nonfinite += 1
+            log.error("ALARM non-finite command at t=%.3f suppressed; holding the last command", st.t)
+            u = self.last_cmd_u if self.last_cmd_u is not None else np.zeros(5)
+            flags |= CommandFlag.HOLD
+        uc = np.clip(u, self.lim_lo, self.lim_hi)
+        if np.any(uc != u):
+            self.stats.clamped += 1
+        if self.opt.stall_at_s is not None and st.t >= self.opt.stall_at_s:
+            time.sleep(self.opt.stall_ms / 1e3)              # test hook: a forced deadline miss
+            self.opt.stall_at_s = None
+        t1 = time.monotonic_ns()
+        if deadline_ns is not None and t1 > deadline_ns + int(dt * 1e9):
+            flags |= CommandFlag.DEADLINE_MISSED
+        cmd = proto.Command(self.rx.session_id, self.seq.next(), time.monotonic_ns(), tuple(float(x) for x in uc),
+                            st.seq, st.send_time_ns, self.latest_recv_ns, int(flags))
+        self._udp.sendto(proto.encode(cmd, self.opt.key), self._plant_data)
+        self.stats.commands_sent += 1
+        self.last_cmd_u = uc
+        compute_us = (t1 - t0) / 1e3
+        self.stats.record("compute", compute_us)
+        self.stats.record("lateness", late_us)
+        self.stats.record("state_age", (now_ns - st.send_time_ns) / 1e3)
+        if st.cmd_rtt_ns:
+            self.stats.record("rtt", st.cmd_rtt_ns / 1e3)
+        l8 = out.l8 if out is not None else math.nan
+        self.rows.append((st.t, *st.payload_deck, *(out.payload_desired if out is not None else [math.nan] * 3),
+                          l8, out.x_d[3] if out is not None else math.nan, *st.q,
+                          *(out.q_d if out is not None else [math.nan] * 7), *uc,
+                          *(out.xi if out is not None else [math.nan] * 4), late_us, compute_us,
+                          (now_ns - st.send_time_ns) / 1e3, st.cmd_rtt_ns / 1e3, st.flags))
+
+    async def _run_nrt(self, period: float) -> None:
+        used = 0
+        last_progress = 0.0
+        while not self.lost:
+            if self.latest is not None and self.latest.seq > used:
+                st = self.latest
+                used = st.seq
+                if st.t >= self.opt.duration_s:
+                    return
+                now = time.monotonic_ns()
+                self._tick(st, period, now, 0.0, None)
+                self.stats.ticks += 1
+                if self.opt.progress and time.monotonic() - last_progress > 1.0:
+                    last_progress = time.monotonic()
+                    print(f"PROGRESS {st.t:.2f} {self.opt.duration_s:.2f} {self.stats.deadline_misses}", flush=True)
+            self._drain_udp()
+            await asyncio.sleep(0)
+            if self.plant_stops:
+                raise RuntimeError(f"plant went to safe hold: {self.plant_stops[-1]}")
+
+    async def _run_fixed_rate(self, period: float) -> None:
+        p_ns = int(period * 1e9)
+        margin = self.opt.spin_margin_s
+        # phase-lock to the plant's paced stream. The plant answers START with one STATE at once
+        # (off the pacer's phase), so align coarsely on the third STATE after START, then keep
+        # each tick phase_offset after its state's arrival with a slow loop (10% of the error per
+        # tick, at most 0.5 ms), which also follows clock drift between hosts.
+        first_seq = self.latest.seq if self.latest else 0
+        end = time.monotonic() + 2.0
+        while (self.latest is None or self.latest.seq <= first_seq + 2) and time.monotonic() < end:
+            self._drain_udp()
+            await asyncio.sleep(0)
+        offset_ns = int(self.opt.phase_offset_frac * p_ns)
+        deadline = self.latest_recv_ns + offset_ns
+        used = 0
+        stale = 0
+        last_line = time.monotonic()
+        while not self.lost:
+            wait = (deadline - time.monotonic_ns()) / 1e9 - margin
+            if wait > 0:
+                await asyncio.sleep(wait)
+            else:
+                await asyncio.sleep(0)                        # serve the session channel every tick
+            while True:                                       # spin to the deadline, draining UDP
+                self._drain_udp()
+                now = time.monotonic_ns()
+                if now >= deadline:
+                    break
+            late_us = (now - deadline) / 1e3
+            if now - deadline > p_ns:                        # overrun: skip, no burst catch-up
+                skip = (now - deadline) // p_ns
+                self.stats.skipped_cycles += skip
+                self.stats.miss("late_wakeup", self.latest.t if self.latest else 0.0, now / 1e9)
+                deadline += skip * p_ns
+            this_deadline = deadline
+            deadline += p_ns
+            self.stats.ticks += 1
+            st = self.latest
+            if st is None or st.seq <= used:
+                stale += 1
+                if self.latest is not None:
+                    self.stats.miss("stale_state", st.t, now / 1e9)
+                if stale >= self.opt.state_timeout_periods and self.latest is not None:
+                    log.error("state stream lost: no fresh STATE for %d periods; stop commanding", stale)
+                    self.lost = "state stream lost"
+                continue
+            stale = 0
+            used = st.seq
+            phase_err = this_deadline - (self.latest_recv_ns + offset_ns)
+            deadline -= max(-500_000, min(500_000, phase_err // 10))
+            if st.t >= self.opt.duration_s:
+                return
+            self._tick(st, period, now, late_us, this_deadline)
+            if time.monotonic_ns() > this_deadline + p_ns:
+                self.stats.miss("long_compute", st.t, now / 1e9)
+            if self.plant_stops and not (st.flags & proto.StateFlag.RUNNING):
+                raise RuntimeError(f"plant went to safe hold: {self.plant_stops[-1]}")
+            if self.opt.progress and time.monotonic() - last_line > 1.0:
+                last_line = time.monotonic()
+                print(f"PROGRESS {st.t:.2f} {self.opt.duration_s:.2f} {self.stats.deadline_misses}", flush=True)
+                log.info(self.stats.line())
+
+    # ---------------------------------------------------------------- results
+    def rmse(self, window: tuple[float, float]) -> dict:
+        if not self.rows:
+            return {k: None for k in "xyzl"}
+        a = np.array([r[:9] for r in self.rows], dtype=float)
+        w = (a[:, 0] >= window[0]) & (a[:, 0] <= window[1])
+        if not w.any():
+            return {k: None for k in "xyzl"}
+        err = np.column_stack([a[w, 1] - a[w, 4], a[w, 2] - a[w, 5], a[w, 3] - a[w, 6], a[w, 7] - a[w, 8]])
+        r = np.sqrt(np.nanmean(err**2, axis=0))
+        return dict(zip("xyzl", (float(x) for x in r)))
+
+    def summary(self, wall_s: float) -> dict:
+        rx = self.rx.stats if self.rx else None
+        return {
+            "mode": self.opt.mode, "rate_hz": self.opt.rate_hz, "ticks": self.stats.ticks,
+            "deadline_misses": self.stats.deadline_misses, "miss_causes": dict(self.stats.miss_causes),
+            "skipped_cycles": self.stats.skipped_cycles, "nonfinite_suppressed": self.stats.nonfinite,
+            "clamped_commands": self.stats.clamped, "wall_s": wall_s,
+            "timing_us": {k: self.stats.pct(k) for k in ("lateness", "compute", "rtt", "state_age")},
+            "datagrams": {"sent": self.stats.commands_sent, "received": rx.received if rx else 0,
+                          "lost": rx.lost if rx else 0, "rejected": rx.rejected_total if rx else 0,
+                          "duplicated": rx.duplicated if rx else 0, "reordered": rx.reordered if rx else 0},
+            "realtime_knobs": self.knobs, "plant_stops": self.plant_stops, "lost": self.lost,
+            "sim_time_s": self.rows[-1][0] if self.rows else 0.0,
+        }
+
+    CSV_HEADER = (["t", "payload_x", "payload_y", "payload_z", "desired_x", "desired_y", "desired_z", "l8", "l_d"]
+                  + [f"q_{n}" for n in MODEL.dof_names] + [f"qdes_{n}" for n in MODEL.dof_names]
+                  + [f"u_{n}" for n in proto.ACTUATORS] + ["xi_x", "xi_y", "xi_z", "xi_l"]
+                  + ["lateness_us", "compute_us", "state_age_us", "rtt_us", "flags"])
+
+    def write(self, out: Path) -> None:
+        out.mkdir(parents=True, exist_ok=True)
+        with open(out / "ticks.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(self.CSV_HEADER)
+            w.writerows(self.rows)
+        self.stats.save(out / "hdr")
+        with open(out / "misses.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["t_sim", "t_wall", "cause"])
+            w.writerows(self.stats.misses)

@@ -1,0 +1,63 @@
+"""Per-tick timing accounting of the real-time loop: HDR histograms, misses, a cyclictest-like line.
+
+Recorded per tick (µs): wake-up lateness (actual wake − deadline), stack compute time,
+state age (tick time − the STATE's send time; one host, one CLOCK_MONOTONIC), round trip
+(the plant's measurement, echoed in STATE.cmd_rtt_ns). Percentiles come from HDR
+histograms (the hdrhistogram package, 1 µs resolution, 3 significant digits, up to 60 s).
+"""
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hdrh.histogram import HdrHistogram
+
+FIELDS = ("lateness", "compute", "rtt", "state_age")
+
+
+def _hist() -> HdrHistogram:
+    return HdrHistogram(1, 60_000_000, 3)
+
+
+@dataclass
+class TickStats:
+    hist: dict = field(default_factory=lambda: {k: _hist() for k in FIELDS})
+    ticks: int = 0
+    deadline_misses: int = 0
+    miss_causes: Counter = field(default_factory=Counter)
+    skipped_cycles: int = 0
+    nonfinite: int = 0
+    clamped: int = 0
+    commands_sent: int = 0
+    misses: list = field(default_factory=list)     # (sim time, wall time, cause), first 10000
+
+    def record(self, name: str, us: float) -> None:
+        if us >= 0:
+            self.hist[name].record_value(max(1, int(us)))
+
+    def miss(self, cause: str, t_sim: float, t_wall: float) -> None:
+        self.deadline_misses += 1
+        self.miss_causes[cause] += 1
+        if len(self.misses) < 10000:
+            self.misses.append((t_sim, t_wall, cause))
+
+    def pct(self, name: str) -> dict:
+        h = self.hist[name]
+        if h.get_total_count() == 0:
+            return {"p50": None, "p99": None, "max": None}
+        return {"p50": h.get_value_at_percentile(50), "p99": h.get_value_at_percentile(99), "max": h.get_max_value()}
+
+    def line(self) -> str:
+        """cyclictest-like: T: ticks, then min/avg/p99/max of lateness, and misses."""
+        h = self.hist["lateness"]
+        c = self.hist["compute"]
+        return (f"T: C:{self.ticks:8d} Lat Min:{h.get_min_value():6d} Avg:{h.get_mean_value():8.1f} "
+                f"P99:{h.get_value_at_percentile(99):6d} Max:{h.get_max_value():6d} | "
+                f"Comp P99:{c.get_value_at_percentile(99):6d} | Miss:{self.deadline_misses} Skip:{self.skipped_cycles}")
+
+    def save(self, directory: Path) -> None:
+        """Encoded HDR histograms (base64, mergeable with hdrh tools), one file per field."""
+        directory.mkdir(parents=True, exist_ok=True)
+        for k, h in self.hist.items():
+            (directory / f"{k}.hdr").write_bytes(h.encode())
