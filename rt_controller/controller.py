@@ -236,14 +236,16 @@ class Controller:
     async def _warm_up(self, period: float, steps: int = 200) -> None:
         """Run a throwaway stack on the plant's READY-state stream before START, so that first
         calls (lazy imports, compiled-code page faults, filter matrices) are not paid in the loop."""
-        end = time.monotonic() + 10.0
+        end = time.monotonic() + 1.0
         while self.latest is None and time.monotonic() < end:
             self._drain_udp()
             await asyncio.sleep(0.005)
-        if self.latest is None:
-            raise TimeoutError("no STATE from the plant before START")
         spare = AntiSwayStack(self.model, self.cfg, self.opt.modifier, self.opt.trajectory_scale)
-        meas = self._measure(self.latest)
+        if self.latest is not None:
+            meas = self._measure(self.latest)
+        else:                                  # a plant that does not stream in READY: the initial configuration
+            q0 = self.model.initial_q()
+            meas = Measurement(0.0, q0, np.zeros(7), self.model.holding_efforts(q0), 0.0, 0.0, 0.0, 0.0)
         t0 = time.monotonic()
         for k in range(steps):
             spare.step(Measurement(meas.t + k * period, *list(vars(meas).values())[1:]), period)

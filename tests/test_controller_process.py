@@ -1,0 +1,139 @@
+"""Controller (issue 5, partial): SMC hand-checked cases, timing accounting, and the processes:
+crane-run (NRT), SRT through the real plant, plant loss, and the conformance kit against the controller."""
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from protocol.conformance import ControllerChecker
+from processes import ROOT, plant_process
+from rt_controller.params import load_controller_config
+from rt_controller.smc import SlidingModeController, SmcGains
+from rt_controller.timing import TickStats
+
+CFG = load_controller_config()
+
+
+@pytest.fixture(scope="module")
+def smc(crane_model):
+    return SlidingModeController(crane_model, SmcGains.from_config(CFG["smc"], crane_model.p.act_b))
+
+
+def _ref(q):
+    z = np.zeros(7)
+    return q.copy(), z, z, z
+
+
+def test_smc_at_equilibrium_commands_exactly_the_holding_efforts(crane_model, smc):
+    """q = q_d at rest with the holding efforts applied: s1 = 0, s2 = 0, so u = γ̇ + bγ = a (eqs. (90)-(95))."""
+    q = crane_model.initial_q()
+    hold = crane_model.holding_efforts(q)
+    out = smc.step(q, np.zeros(7), hold, _ref(q), 0.0, 0.0, 0.0, 0.0)
+    assert np.abs(out.s1).max() < 1e-12 and np.abs(out.s2[:5]).max() < 1e-6
+    assert out.efforts == pytest.approx(hold, rel=1e-9, abs=1e-6)
+
+
+def test_smc_pushes_back_a_1_mm_boom_error(crane_model, smc):
+    """e_d1 = +1 mm at rest: s1 = λe = 0.02, u1 = −kα sat(Φα s1) = −1e5; s2 = −u1/b, u2 = −kβ sat(Φβ s2) = −1e5:
+    the boom command is the holding force minus 1e5 N, the other actuators unchanged."""
+    q = crane_model.initial_q()
+    hold = crane_model.holding_efforts(q)
+    qd_ref = q.copy()
+    qd_ref[1] -= 1e-3
+    out = smc.step(q, np.zeros(7), hold, _ref(qd_ref), 0.0, 0.0, 0.0, 0.0)
+    assert out.s1[1] == pytest.approx(0.02) and out.efforts[1] == pytest.approx(hold[1] - 1e5, rel=1e-6)
+    others = [0, 2, 3, 4]
+    assert out.efforts[others] == pytest.approx(hold[others], rel=1e-6, abs=1e-3)
+
+
+def test_tick_stats_percentiles_and_misses():
+    s = TickStats()
+    for v in range(1, 1001):
+        s.record("lateness", v)
+    s.miss("stale_state", 1.0, 2.0)
+    p = s.pct("lateness")
+    assert p["p50"] == pytest.approx(500, abs=1) and p["p99"] == pytest.approx(990, abs=1) and p["max"] == 1000
+    assert s.deadline_misses == 1 and s.miss_causes["stale_state"] == 1 and "Miss:1" in s.line()
+
+
+def test_crane_run_nrt_writes_the_run_directory(tmp_path, crane_model):
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "rt_controller.run", "--scenario", "s1-nominal", "--mode", "nrt",
+                        "--duration", "10", "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    for k in ("scenario", "mode", "modifier", "rate_hz", "duration_s", "ticks", "deadline_misses", "rmse_m", "timing_us",
+              "datagrams"):
+        assert k in s
+    assert set(s["rmse_m"]) == set("xyzl") and set(s["datagrams"]) >= {"sent", "received", "lost", "rejected"}
+    assert all(set(v) == {"p50", "p99", "max"} for v in s["timing_us"].values())
+    assert s["ticks"] >= 999 and s["datagrams"]["lost"] == 0 and s["datagrams"]["rejected"] == 0
+    # bounded tracking (a diverging loop gives metres); the paper's figures are for 100 s runs
+    assert all(np.isfinite(v) and v < 0.5 for v in s["rmse_m"].values()), s["rmse_m"]
+    for f in ("ticks.csv", "hdr/lateness.hdr", "tracking.png", "errors.png", "timing.png", "config/kbc7.toml",
+              "plant.log", "controller.log"):
+        assert (out / f).exists(), f
+    rows = list(csv.DictReader(open(out / "ticks.csv")))
+    u = np.array([[float(r[f"u_{n}"]) for n in ("tau_a", "F_b", "F_c", "F_d", "tau_w")] for r in rows])
+    lim = np.array(crane_model.p.act_saturation)
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= lim + 1e-6)      # never non-finite, never out of limits
+    assert "payload RMSE" in r.stdout and "deadline misses" in r.stdout
+
+
+def _controller(port, *extra, timeout=120):
+    return subprocess.run([sys.executable, "-m", "rt_controller", "--plant", f"127.0.0.1:{port}", *extra],
+                          cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def test_srt_100_hz_through_the_real_plant():
+    with plant_process() as (_p, ports, _log):
+        # 0.5 s plant timeout: a rare multi-100-ms stall of this shared machine must not end the run
+        # (safe hold on timeout is tested in test_plant_server.py)
+        r = _controller(ports["session_port"], "--mode", "srt", "--duration", "5", "--scenario", "level-hold",
+                        "--command-timeout", "0.5")
+    s = json.loads(r.stdout.splitlines()[-1][len("SUMMARY "):])
+    assert s["ticks"] >= 450 and s["datagrams"]["lost"] == 0, s
+    assert s["timing_us"]["state_age"]["p50"] < 5000                 # phase-locked: fresh states
+    assert s["deadline_misses"] <= 0.05 * s["ticks"], s               # misses counted (this machine has stalls)
+
+
+def test_controller_notices_a_killed_plant():
+    with plant_process() as (proc, ports, _log):
+        ctrl = subprocess.Popen([sys.executable, "-m", "rt_controller", "--plant", f"127.0.0.1:{ports['session_port']}",
+                                 "--mode", "srt", "--duration", "60", "--scenario", "level-hold"], cwd=ROOT,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            time.sleep(4.0)
+            proc.kill()
+            t_kill = time.monotonic()
+            out, err = ctrl.communicate(timeout=30)
+            waited = time.monotonic() - t_kill
+        finally:
+            if ctrl.poll() is None:
+                ctrl.kill()
+    s = json.loads(out.splitlines()[-1][len("SUMMARY "):])
+    assert s["lost"] in ("state stream lost", "plant closed the session"), s
+    assert waited < 5.0 and ctrl.returncode == 1 and s["sim_time_s"] < 10   # a lost plant is a failed run
+
+
+def test_conformance_kit_passes_against_the_controller():
+    chk = ControllerChecker("127.0.0.1", 0, None, timeout=20.0, quiet=0.2)
+    res = {}
+    t = threading.Thread(target=lambda: res.update(rep=chk.run()))
+    t.start()
+    ctrl = subprocess.Popen([sys.executable, "-m", "rt_controller", "--plant", f"127.0.0.1:{chk.port}", "--mode", "nrt",
+                             "--duration", "1000", "--scenario", "level-hold"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        t.join(90)
+    finally:
+        ctrl.kill()
+        ctrl.wait(10)
+    assert "rep" in res and res["rep"].passed, res.get("rep") and res["rep"].table()
