@@ -31,10 +31,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plant-config", default=str(CONFIGS / "plant.toml"))
     ap.add_argument("--scenario-dir", default=str(CONFIGS / "scenarios"))
     ap.add_argument("--gui", action="store_true", help="pybullet GUI window to watch the run")
+    ap.add_argument("--cpu", type=int, help="pin the plant to this CPU")
+    ap.add_argument("--rt-priority", type=int, help="SCHED_FIFO priority (below the controller's)")
     ap.add_argument("--log-level", default="INFO")
     args = ap.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    log = logging.getLogger("crane-plant")
+    if args.cpu is not None:
+        try:
+            import os
+            os.sched_setaffinity(0, {args.cpu})
+            log.info("cpu affinity: granted (cpu %d)", args.cpu)
+        except (AttributeError, OSError) as exc:
+            log.info("cpu affinity: denied (%s)", exc)
+    if args.rt_priority:
+        try:
+            import os
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
+            log.info("SCHED_FIFO: granted (priority %d)", args.rt_priority)
+        except (AttributeError, PermissionError, OSError) as exc:
+            log.info("SCHED_FIFO: denied (%s)", exc)
     key = None
     if args.key_file:
         key = Path(args.key_file).read_bytes().strip()

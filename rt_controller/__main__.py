@@ -90,6 +90,9 @@ def main(argv: list[str] | None = None) -> int:
         summary = ctrl.summary(0.0)
         summary["error"] = str(exc)
         rc = 1
+    if summary.get("lost") and not summary.get("error"):
+        summary["error"] = summary["lost"]
+        rc = 1
     summary.update({"scenario": a.scenario, "modifier": ctrl.stack.modifier.mode, "duration_s": opt.duration_s,
                     "rmse_window_s": list(sc["window"]), "rmse_m": ctrl.rmse(sc["window"])})
     if a.out:

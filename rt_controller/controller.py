@@ -141,6 +141,7 @@ class Controller:
         self.seq = proto.SequenceCounter()
         self.knobs: dict = {}
         self.finished = False
+        self.state_timeout_ticks = opt.state_timeout_periods
 
     # ---------------------------------------------------------------- I/O callbacks
     def on_datagram(self, data: bytes) -> None:
@@ -208,8 +209,11 @@ class Controller:
         self._tcp.write(self.session.send(proto.Configure(o.mode, self._udp.get_extra_info("sockname")[1], o.rate_hz,
                                                           timeout, o.scenario)))
         await self._expect(proto.Accept, 60.0)
-        await self._warm_up(period)
+        # knobs first (mlockall faults in and locks the heap), then the warm-up absorbs first-call costs
         self.knobs = realtime_knobs(o.rt_priority, o.cpu) if o.mode != "nrt" else {"mode": "nrt: no RT knobs"}
+        await self._warm_up(period)
+        # the state stream counts as lost after as long as the plant waits for commands (>= 3 periods)
+        self.state_timeout_ticks = max(o.state_timeout_periods, math.ceil(timeout / period))
         for k, v in self.knobs.items():
             log.info("real-time knob %s: %s", k, v)
         self._tcp.write(self.session.send(proto.Start()))
@@ -363,7 +367,7 @@ class Controller:
                 stale += 1
                 if self.latest is not None:
                     self.stats.miss("stale_state", st.t, now / 1e9)
-                if stale >= self.opt.state_timeout_periods and self.latest is not None:
+                if stale >= self.state_timeout_ticks and self.latest is not None:
                     log.error("state stream lost: no fresh STATE for %d periods; stop commanding", stale)
                     self.lost = "state stream lost"
                 continue

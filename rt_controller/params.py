@@ -120,16 +120,20 @@ def take_table(path: Path, tbl: dict, section: str, spec: dict[str, str]) -> dic
     return out
 
 
-def load_crane(path: str | Path) -> CraneParams:
-    """Load and validate a crane file (see configs/crane/kbc7.toml)."""
-    path = Path(path)
+def _read_toml(path: Path) -> dict:
     try:
         with open(path, "rb") as f:
-            tbl = tomllib.load(f)
+            return tomllib.load(f)
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+
+
+def load_crane(path: str | Path) -> CraneParams:
+    """Load and validate a crane file (see configs/crane/kbc7.toml)."""
+    path = Path(path)
+    tbl = _read_toml(path)
     sections = {"meta", "geometry", "inertia", "actuators", "strokes", "initial", "environment"}
     unknown = sorted(set(tbl) - sections)
     if unknown:
@@ -205,13 +209,7 @@ CONTROLLER_SCHEMA = {
 def load_controller_config(path: str | Path | None = None) -> dict:
     """configs/controller.toml, checked like the crane file (file, key and expectation in errors)."""
     path = Path(path) if path else default_config_path().parent.parent / "controller.toml"
-    try:
-        with open(path, "rb") as f:
-            tbl = tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    tbl = _read_toml(path)
     unknown = sorted(set(tbl) - set(CONTROLLER_SCHEMA))
     if unknown:
         raise _err(path, f"[{unknown[0]}]", f"unknown section (known: {', '.join(CONTROLLER_SCHEMA)})")

@@ -87,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float)
     ap.add_argument("--rate", type=float, default=100.0)
     ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--command-timeout", type=float,
+                    help="plant safe-hold timeout, s (default: 3 periods in HRT, 0.5 s in SRT, 1 s in NRT). SRT tolerates "
+                         "late commands by definition; a lost link, not a 100 ms machine stall, should stop the crane")
     ap.add_argument("--no-plots", action="store_true")
     a = ap.parse_args(argv)
     out = a.out.resolve()
@@ -121,7 +124,11 @@ def main(argv: list[str] | None = None) -> int:
     summary = None
     try:
         plant_log = open(out / "plant.log", "w")
-        plant = subprocess.Popen([sys.executable, "-m", "plant_server", "--port", "0", "--data-port", "0", "--key", key],
+        pin = (os.cpu_count() or 1) >= 2 and a.mode != "nrt"
+        plant_cmd = [sys.executable, "-m", "plant_server", "--port", "0", "--data-port", "0", "--key", key]
+        if pin:   # plant on CPU 1 (SCHED_FIFO 70), controller on CPU 0 (SCHED_FIFO 80): no migrations
+            plant_cmd += ["--cpu", "1", "--rt-priority", "70"]
+        plant = subprocess.Popen(plant_cmd,
                                  cwd=ROOT, stdout=subprocess.PIPE, stderr=plant_log, text=True, env=env)
         procs.append(plant)
         line = plant.stdout.readline()
@@ -131,6 +138,10 @@ def main(argv: list[str] | None = None) -> int:
         port = json.loads(line[len("LISTENING "):])["session_port"]
         cmd = [sys.executable, "-m", "rt_controller", "--plant", f"127.0.0.1:{port}", "--mode", a.mode,
                "--rate", str(a.rate), "--scenario", a.scenario, "--key", key, "--out", str(out)]
+        if pin:
+            cmd += ["--cpu", "0"]
+        timeout = a.command_timeout or {"hrt": 3.0 / a.rate, "srt": 0.5, "nrt": 1.0}[a.mode]
+        cmd += ["--command-timeout", str(timeout)]
         if a.modifier:
             cmd += ["--modifier", a.modifier]
         if a.duration:

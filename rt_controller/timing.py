@@ -31,10 +31,17 @@ class TickStats:
     clamped: int = 0
     commands_sent: int = 0
     misses: list = field(default_factory=list)     # (sim time, wall time, cause), first 10000
+    _win_max: dict = field(default_factory=lambda: {k: 0.0 for k in FIELDS})
+    _sum: dict = field(default_factory=lambda: {k: 0.0 for k in FIELDS})
+    _n: dict = field(default_factory=lambda: {k: 0 for k in FIELDS})
 
     def record(self, name: str, us: float) -> None:
         if us >= 0:
             self.hist[name].record_value(max(1, int(us)))
+            self._sum[name] += us
+            self._n[name] += 1
+            if us > self._win_max[name]:
+                self._win_max[name] = us
 
     def miss(self, cause: str, t_sim: float, t_wall: float) -> None:
         self.deadline_misses += 1
@@ -49,12 +56,14 @@ class TickStats:
         return {"p50": h.get_value_at_percentile(50), "p99": h.get_value_at_percentile(99), "max": h.get_max_value()}
 
     def line(self) -> str:
-        """cyclictest-like: T: ticks, then min/avg/p99/max of lateness, and misses."""
-        h = self.hist["lateness"]
-        c = self.hist["compute"]
-        return (f"T: C:{self.ticks:8d} Lat Min:{h.get_min_value():6d} Avg:{h.get_mean_value():8.1f} "
-                f"P99:{h.get_value_at_percentile(99):6d} Max:{h.get_max_value():6d} | "
-                f"Comp P99:{c.get_value_at_percentile(99):6d} | Miss:{self.deadline_misses} Skip:{self.skipped_cycles}")
+        """cyclictest-like live line from O(1) counters (HDR percentiles are pure Python and take
+        milliseconds: they are computed at the end only): lateness avg and max since the last
+        line, compute max since the last line, misses. Resets the window maxima."""
+        lat, comp = self._win_max["lateness"], self._win_max["compute"]
+        avg = self._sum["lateness"] / max(1, self._n["lateness"])
+        self._win_max = {k: 0.0 for k in FIELDS}
+        return (f"T: C:{self.ticks:8d} Lat Avg:{avg:8.1f} Max(1s):{lat:8.0f} | Comp Max(1s):{comp:6.0f} | "
+                f"Miss:{self.deadline_misses} Skip:{self.skipped_cycles}")
 
     def save(self, directory: Path) -> None:
         """Encoded HDR histograms (base64, mergeable with hdrh tools), one file per field."""

@@ -1,0 +1,137 @@
+"""Controller benchmark (issue 5): stack compute per tick, and the loop's wake-up lateness beside
+cyclictest's, measured in the same run on the same machine.
+
+    python bench/bench_controller.py [--ticks 3000] [--rate 100] [--json out.json]
+
+1. stack compute: the anti-sway stack (trajectory, modifier, optimizer, SMC with the compiled
+   model) on states of a simulated sea-state-6 run, p50/p99/max;
+2. wake-up lateness at the given rate of the controller's own sleep-then-spin scheme
+   (asyncio/uvloop sleep to 1.5 ms before the deadline, then spin), SCHED_FIFO if granted;
+3. baseline: ``cyclictest -m -p 80 -i <period> -l <ticks> -q -h 20000`` if installed (rt-tests,
+   Debian); its p50/p99/max from the histogram. Target: our p99 <= 2x cyclictest's p99.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(__file__))
+from _stats import pct  # noqa: E402
+
+
+def stack_compute(n: int) -> list[float]:
+    from plant_server.ship_motion import load_ship_motion
+    from plant_server.twin import CraneTwin
+    from rt_controller.model import CraneModel
+    from rt_controller.params import load_controller_config
+    from rt_controller.stack import AntiSwayStack, Measurement
+    m = CraneModel.from_config()
+    st = AntiSwayStack(m, load_controller_config())
+    tw = CraneTwin(ship=load_ship_motion("sea_state_6"))
+    q0 = m.initial_q()
+    u0 = m.holding_efforts(q0)
+    tw.reset(q0, efforts=u0)
+    tw.command(u0)
+    sat = np.array(m.p.act_saturation)
+    out = []
+    for k in range(n):
+        s = tw.state()
+        meas = Measurement(s.t, s.q, s.qd, s.f_applied, s.ship_pos[3], s.ship_pos[4], s.ship_vel[3], s.ship_vel[4])
+        t0 = time.perf_counter_ns()
+        o = st.step(meas, 0.01)
+        out.append((time.perf_counter_ns() - t0) / 1e3)
+        tw.command(np.clip(o.efforts, -sat, sat))
+        for _ in range(10):
+            tw.step()
+    tw.close()
+    return out[50:]
+
+
+async def lateness(rate: float, n: int, margin: float = 0.0015) -> list[float]:
+    p = int(1e9 / rate)
+    dl = time.monotonic_ns() + p
+    out = []
+    for _ in range(n):
+        wait = (dl - time.monotonic_ns()) / 1e9 - margin
+        await asyncio.sleep(wait if wait > 0 else 0)
+        while (now := time.monotonic_ns()) < dl:
+            pass
+        out.append((now - dl) / 1e3)
+        if now - dl > p:                 # overrun: skip the missed cycles, as the controller does
+            dl += ((now - dl) // p) * p
+        dl += p
+    return out
+
+
+def cyclictest(rate: float, n: int) -> dict | None:
+    exe = shutil.which("cyclictest")
+    if not exe:
+        return None
+    r = subprocess.run([exe, "-m", "-p", "80", "-i", str(int(1e6 / rate)), "-l", str(n), "-q", "-h", "20000"],
+                       capture_output=True, text=True, timeout=n / rate + 60)
+    counts = {}
+    mx = None
+    for line in r.stdout.splitlines():
+        if line and line[0].isdigit():
+            us, c = line.split()[:2]
+            if int(c):
+                counts[int(us)] = int(c)
+        elif line.startswith("# Max Latencies"):
+            mx = int(line.split()[-1])
+    total = sum(counts.values())
+    if not total:
+        return None
+    acc, res = 0, {}
+    for us in sorted(counts):
+        acc += counts[us]
+        for q in (50, 99):
+            if f"p{q}" not in res and acc >= total * q / 100:
+                res[f"p{q}"] = us
+    res["max"] = mx if mx is not None else max(counts)
+    print(f"  {'cyclictest (same run)':<34} n={total:>6}  p50={res['p50']:9.2f}  p99={res['p99']:9.2f}  max={res['max']:9.2f} us")
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--ticks", type=int, default=3000)
+    ap.add_argument("--rate", type=float, default=100.0)
+    ap.add_argument("--json")
+    a = ap.parse_args()
+    res = {}
+    print("stack compute per tick (sea state 6, compiled model), us:")
+    res["stack_compute"] = pct(stack_compute(a.ticks), "trajectory+modifier+optimizer+SMC")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
+        fifo = "SCHED_FIFO 80"
+    except (AttributeError, PermissionError, OSError):
+        fifo = "SCHED_OTHER (FIFO denied)"
+    try:
+        import uvloop
+        uvloop.install()
+    except ImportError:
+        pass
+    print(f"wake-up lateness at {a.rate:.0f} Hz ({fifo}), us:")
+    res["lateness"] = pct(asyncio.run(lateness(a.rate, a.ticks)), "uvloop sleep + spin (ours)")
+    res["cyclictest"] = cyclictest(a.rate, a.ticks)
+    if res["cyclictest"]:
+        ratio = res["lateness"]["p99"] / max(res["cyclictest"]["p99"], 1)
+        res["p99_ratio"] = ratio
+        print(f"  ours p99 / cyclictest p99 = {ratio:.2f} (target <= 2)")
+    else:
+        print("  cyclictest not installed (apt-get install rt-tests): no baseline in this run")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(res, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
