@@ -58,6 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--modifier", choices=["off", "static", "selftune"], help="default: configs/controller.toml")
     ap.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     ap.add_argument("--key")
+    ap.add_argument("--key-file", type=Path, help="file holding the shared HMAC key")
     ap.add_argument("--command-timeout", type=float, help="plant safe-hold timeout, s (default 3 periods; NRT 1 s)")
     ap.add_argument("--cpu", type=int, help="pin the loop to this CPU")
     ap.add_argument("--out", type=Path)
@@ -73,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"crane-controller: {exc}", file=sys.stderr)
         return 2
     opt = RunOptions(plant=a.plant, mode=a.mode, rate_hz=a.rate, scenario=a.scenario, modifier=a.modifier,
-                     duration_s=a.duration or sc["duration_s"], key=a.key.encode() if a.key else None, cpu=a.cpu,
+                     duration_s=a.duration or sc["duration_s"],
+                     key=a.key_file.read_bytes().strip() if a.key_file else (a.key.encode() if a.key else None), cpu=a.cpu,
                      out=a.out, trajectory_scale=sc["scale"], stall_at_s=a.stall_at, stall_ms=a.stall_ms,
                      command_timeout_s=a.command_timeout)
     try:
