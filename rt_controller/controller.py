@@ -142,6 +142,7 @@ class Controller:
         self.knobs: dict = {}
         self.finished = False
         self.state_timeout_ticks = opt.state_timeout_periods
+        self.t_sim0: float | None = None   # plant time of the run's first tick: durations and logs count from it
 
     # ---------------------------------------------------------------- I/O callbacks
     def on_datagram(self, data: bytes) -> None:
@@ -257,6 +258,10 @@ class Controller:
         self.stack.started = False
         log.info("warm-up: %d stack steps in %.1f ms", steps, (time.monotonic() - t0) * 1e3)
 
+    def _elapsed(self, st: proto.State) -> float:
+        """Simulated seconds since the run's first tick (the plant's clock may run before START)."""
+        return 0.0 if self.t_sim0 is None else st.t - self.t_sim0
+
     def _measure(self, st: proto.State) -> Measurement:
         return Measurement(st.t, np.array(st.q), np.array(st.qd), np.array(st.f_applied), st.imu.rpy[0],
                            st.imu.rpy[1], st.imu.rpy_rate[0], st.imu.rpy_rate[1])
@@ -264,6 +269,8 @@ class Controller:
     def _tick(self, st: proto.State, dt: float, now_ns: int, late_us: float, deadline_ns: int | None) -> None:
         """One stack step on state ``st`` and one COMMAND; timing recorded."""
         t0 = time.monotonic_ns()
+        if self.t_sim0 is None:
+            self.t_sim0 = st.t
         meas = self._measure(st)
         try:
             out = self.stack.step(meas, dt)
@@ -299,7 +306,7 @@ class Controller:
         if st.cmd_rtt_ns:
             self.stats.record("rtt", st.cmd_rtt_ns / 1e3)
         l8 = out.l8 if out is not None else math.nan
-        self.rows.append((st.t, *st.payload_deck, *(out.payload_desired if out is not None else [math.nan] * 3),
+        self.rows.append((st.t - self.t_sim0, *st.payload_deck, *(out.payload_desired if out is not None else [math.nan] * 3),
                           l8, out.x_d[3] if out is not None else math.nan, *st.q,
                           *(out.q_d if out is not None else [math.nan] * 7), *uc,
                           *(out.xi if out is not None else [math.nan] * 4), late_us, compute_us,
@@ -312,14 +319,15 @@ class Controller:
             if self.latest is not None and self.latest.seq > used:
                 st = self.latest
                 used = st.seq
-                if st.t >= self.opt.duration_s:
+                if self._elapsed(st) >= self.opt.duration_s:
                     return
                 now = time.monotonic_ns()
                 self._tick(st, period, now, 0.0, None)
                 self.stats.ticks += 1
                 if self.opt.progress and time.monotonic() - last_progress > 1.0:
                     last_progress = time.monotonic()
-                    print(f"PROGRESS {st.t:.2f} {self.opt.duration_s:.2f} {self.stats.deadline_misses}", flush=True)
+                    print(f"PROGRESS {self._elapsed(st):.2f} {self.opt.duration_s:.2f} {self.stats.deadline_misses}",
+                          flush=True)
             self._drain_udp()
             await asyncio.sleep(0)
             if self.plant_stops:
@@ -375,7 +383,7 @@ class Controller:
             used = st.seq
             phase_err = this_deadline - (self.latest_recv_ns + offset_ns)
             deadline -= max(-500_000, min(500_000, phase_err // 10))
-            if st.t >= self.opt.duration_s:
+            if self._elapsed(st) >= self.opt.duration_s:
                 return
             self._tick(st, period, now, late_us, this_deadline)
             if time.monotonic_ns() > this_deadline + p_ns:
@@ -384,7 +392,8 @@ class Controller:
                 raise RuntimeError(f"plant went to safe hold: {self.plant_stops[-1]}")
             if self.opt.progress and time.monotonic() - last_line > 1.0:
                 last_line = time.monotonic()
-                print(f"PROGRESS {st.t:.2f} {self.opt.duration_s:.2f} {self.stats.deadline_misses}", flush=True)
+                print(f"PROGRESS {self._elapsed(st):.2f} {self.opt.duration_s:.2f} {self.stats.deadline_misses}",
+                      flush=True)
                 log.info(self.stats.line())
 
     # ---------------------------------------------------------------- results
