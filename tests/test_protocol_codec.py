@@ -76,7 +76,6 @@ def test_header_rejections(state):
 
 def test_body_rejections(state):
     body = state_body(state)
-    import dataclasses
     assert p.decode(rebuild(body)) == state._replace(send_time_ns=7)  # rebuild() is faithful
     cases = {
         Reason.MISSING_FIELD: {k: v for k, v in body.items() if k != "q"},
@@ -158,7 +157,6 @@ def test_decode_rejects_non_bytes():
 
 
 def test_encode_refuses_out_of_range_header_values(state):
-    import dataclasses
     for over in ({"seq": 0}, {"seq": -3}, {"session_id": 2**64}, {"send_time_ns": -1}):
         with pytest.raises(p.ProtocolError) as ei:
             p.encode(state._replace(**over))
