@@ -149,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         ctrl_log = open(out / "controller.log", "w")
         ctrl = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=ctrl_log, text=True, env=env)
         procs.append(ctrl)
+        (out / "pids.json").write_text(json.dumps({"plant": plant.pid, "controller": ctrl.pid}))
         started = time.monotonic()
         tty = sys.stderr.isatty()
         for line in ctrl.stdout:

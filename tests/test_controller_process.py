@@ -137,3 +137,29 @@ def test_conformance_kit_passes_against_the_controller():
         ctrl.kill()
         ctrl.wait(10)
     assert "rep" in res and res["rep"].passed, res.get("rep") and res["rep"].table()
+
+
+def test_crane_run_stops_both_processes_on_ctrl_c(tmp_path):
+    import os
+    import signal
+    out = tmp_path / "run"
+    run = subprocess.Popen([sys.executable, "-m", "rt_controller.run", "--scenario", "level-hold", "--mode", "srt",
+                            "--duration", "60", "--out", str(out), "--no-plots"], cwd=ROOT,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 60
+        while not (out / "pids.json").exists() and time.monotonic() < end:
+            time.sleep(0.2)
+        pids = json.loads((out / "pids.json").read_text())
+        time.sleep(3.0)
+        assert all(os.path.exists(f"/proc/{p}") for p in pids.values())
+        run.send_signal(signal.SIGINT)
+        run.wait(30)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 130
+    time.sleep(0.5)
+    alive = [p for p in pids.values() if os.path.exists(f"/proc/{p}")
+             and open(f"/proc/{p}/stat").read().split()[2] != "Z"]
+    assert not alive, alive
