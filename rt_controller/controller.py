@@ -263,8 +263,15 @@ class Controller:
         return 0.0 if self.t_sim0 is None else st.t - self.t_sim0
 
     def _measure(self, st: proto.State) -> Measurement:
-        return Measurement(st.t, np.array(st.q), np.array(st.qd), np.array(st.f_applied), st.imu.rpy[0],
-                           st.imu.rpy[1], st.imu.rpy_rate[0], st.imu.rpy_rate[1])
+        q = np.array(st.q)
+        f = np.array(st.f_applied)
+        if st.flags & proto.StateFlag.SAFE_HOLD:
+            # braked: the brakes, not the actuators, carry the load, and the plant presets its actuator
+            # state to our first command on release; the SMC's actuator-state error (eq. (95)) is
+            # taken against the holding efforts, so that first command is not a jolt
+            f = self.model.holding_efforts(q, st.imu.rpy[0], st.imu.rpy[1])
+        return Measurement(st.t, q, np.array(st.qd), f, st.imu.rpy[0], st.imu.rpy[1], st.imu.rpy_rate[0],
+                           st.imu.rpy_rate[1])
 
     def _tick(self, st: proto.State, dt: float, now_ns: int, late_us: float, deadline_ns: int | None) -> None:
         """One stack step on state ``st`` and one COMMAND; timing recorded."""

@@ -163,3 +163,24 @@ def test_crane_run_stops_both_processes_on_ctrl_c(tmp_path):
     alive = [p for p in pids.values() if os.path.exists(f"/proc/{p}")
              and open(f"/proc/{p}/stat").read().split()[2] != "Z"]
     assert not alive, alive
+
+
+def _nrt_rmse(tmp_path, modifier: str) -> dict:
+    out = tmp_path / modifier
+    r = subprocess.run([sys.executable, "-m", "rt_controller.run", "--scenario", "s1-rotations", "--mode", "nrt",
+                        "--modifier", modifier, "--out", str(out), "--no-plots"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return json.loads((out / "summary.json").read_text())["rmse_m"]
+
+
+def test_static_modifier_cuts_tilt_induced_payload_error(tmp_path):
+    """Scenario 1 on a ship that rolls and pitches (sea state 6 rotations; NRT: deterministic):
+    the deck-frame trajectory modifier (eqs. (63)-(66)) cuts the x/y-average payload RMSE by
+    >= 25% against no modifier (measured 35%; the paper reports 63% with its ShipMo3D motion),
+    with z and cable length tracked within 5 cm. With the full synthetic sea state, whose surge,
+    sway and heave the deck-frame modifier cannot compensate, the reduction is a few percent."""
+    off, static = _nrt_rmse(tmp_path, "off"), _nrt_rmse(tmp_path, "static")
+    xy = lambda r: (r["x"] + r["y"]) / 2
+    assert xy(static) <= 0.75 * xy(off), (off, static)
+    assert static["z"] < 0.05 and static["l"] < 0.05, static
