@@ -143,6 +143,8 @@ class Controller:
         self.finished = False
         self.state_timeout_ticks = opt.state_timeout_periods
         self.t_sim0: float | None = None   # plant time of the run's first tick: durations and logs count from it
+        self.diag_counts: dict = {}
+        self._diag_last: dict = {}
 
     # ---------------------------------------------------------------- I/O callbacks
     def on_datagram(self, data: bytes) -> None:
@@ -258,6 +260,21 @@ class Controller:
         self.stack.started = False
         log.info("warm-up: %d stack steps in %.1f ms", steps, (time.monotonic() - t0) * 1e3)
 
+    def _diagnose(self, late_us: float, compute_us: float, t_sim: float) -> None:
+        """ros2_control-style thresholds (configs/controller.toml [diagnostics]), logged at most once a second."""
+        d = self.cfg["diagnostics"]
+        for name, v in (("lateness", late_us), ("compute", compute_us)):
+            level = (logging.ERROR if v > d[f"error_{name}_us"] else logging.WARNING if v > d[f"warn_{name}_us"]
+                     else None)
+            if level is None:
+                continue
+            self.diag_counts[(name, level)] = self.diag_counts.get((name, level), 0) + 1
+            now = time.monotonic()
+            if now - self._diag_last.get(name, 0.0) >= 1.0:
+                self._diag_last[name] = now
+                log.log(level, "%s %.0f us over its %s threshold at t=%.2f s (%d such ticks so far)", name, v,
+                        "error" if level == logging.ERROR else "warning", t_sim, self.diag_counts[(name, level)])
+
     def _elapsed(self, st: proto.State) -> float:
         """Simulated seconds since the run's first tick (the plant's clock may run before START)."""
         return 0.0 if self.t_sim0 is None else st.t - self.t_sim0
@@ -307,6 +324,7 @@ class Controller:
         self.stats.commands_sent += 1
         self.last_cmd_u = uc
         compute_us = (t1 - t0) / 1e3
+        self._diagnose(late_us, compute_us, st.t)
         self.stats.record("compute", compute_us)
         self.stats.record("lateness", late_us)
         self.stats.record("state_age", (now_ns - st.send_time_ns) / 1e3)
@@ -422,6 +440,7 @@ class Controller:
             "deadline_misses": self.stats.deadline_misses, "miss_causes": dict(self.stats.miss_causes),
             "skipped_cycles": self.stats.skipped_cycles, "nonfinite_suppressed": self.stats.nonfinite,
             "clamped_commands": self.stats.clamped, "wall_s": wall_s,
+            "diagnostics": {f"{n}_{logging.getLevelName(lv).lower()}": c for (n, lv), c in self.diag_counts.items()},
             "timing_us": {k: self.stats.pct(k) for k in ("lateness", "compute", "rtt", "state_age")},
             "datagrams": {"sent": self.stats.commands_sent, "received": rx.received if rx else 0,
                           "lost": rx.lost if rx else 0, "rejected": rx.rejected_total if rx else 0,

@@ -184,3 +184,19 @@ def test_static_modifier_cuts_tilt_induced_payload_error(tmp_path):
     xy = lambda r: (r["x"] + r["y"]) / 2
     assert xy(static) <= 0.75 * xy(off), (off, static)
     assert static["z"] < 0.05 and static["l"] < 0.05, static
+
+
+def test_diagnostics_thresholds_count_and_log(crane_model, caplog):
+    """ros2_control-style thresholds: a slow tick is counted at the right level and logged once a second."""
+    import logging
+    from rt_controller.controller import Controller, RunOptions
+    c = Controller(RunOptions(plant=("127.0.0.1", 1)), model=crane_model)
+    d = c.cfg["diagnostics"]
+    with caplog.at_level(logging.WARNING, logger="crane-controller"):
+        c._diagnose(d["warn_lateness_us"] + 1, 10.0, 1.0)
+        c._diagnose(d["error_compute_us"] + 1, d["error_compute_us"] + 1, 1.0)
+        c._diagnose(d["warn_lateness_us"] + 1, 10.0, 1.0)       # within the second: counted, not logged
+    assert c.diag_counts[("lateness", logging.WARNING)] == 2 and c.diag_counts[("compute", logging.ERROR)] == 1
+    assert c.diag_counts[("lateness", logging.ERROR)] == 1
+    assert sum("lateness" in r.message for r in caplog.records) == 1
+    assert any(r.levelno == logging.ERROR and "compute" in r.message for r in caplog.records)
