@@ -295,8 +295,8 @@ class Plant:
         period = self.period
         nxt = time.monotonic() + period
         while True:
-            # coarse sleep, then spin the last 1.5 ms (uvloop timers have 1 ms resolution)
-            delay = nxt - time.monotonic() - 0.0015
+            # coarse sleep, then spin the last [pacing] spin_margin_s (uvloop timers have 1 ms resolution)
+            delay = nxt - time.monotonic() - self.twin.cfg["pacing"]["spin_margin_s"]
             if delay > 0:
                 await asyncio.sleep(delay)
             while time.monotonic() < nxt:

@@ -37,6 +37,7 @@ PLANT_SCHEMA = {
                 "stop_margin_m": "float"},
     "rope": {"stiffness_n_per_m": "float", "damping_ratio": "float", "relinearise_hz": "float", "belt_hz": "float"},
     "servo": {"position_gain": "float", "velocity_gain": "float", "max_force": "float"},
+    "pacing": {"spin_margin_s": "float"},
     "safety": {"hold_gain": "float", "hold_max_force": "float"},
 }
 _GEOMETRY_KEYS = ("l0 l1 l2 l4 lb1_x lb1_z lb4_x lb4_y lc1_x lc1_y lc3_x lc3_y lb2 lc2 lcog0_x lcog0_y lcog1_x "
@@ -198,10 +199,16 @@ class CraneTwin:
         self.f_applied = np.zeros(5)
 
     # ------------------------------------------------------------ geometry helpers
+    @staticmethod
+    def fall_angle_and_rate(th0, th1, th2, roll, pitch, th0d=0.0, th1d=0.0, th2d=0.0, rolld=0.0, pitchd=0.0):
+        """θ5 = θ5a + θ5b (eqs. (43)-(49), up_D·x_B from eq. (42)) and its time derivative."""
+        sr, cr, sp, cp, s0, c0 = math.sin(roll), math.cos(roll), math.sin(pitch), math.cos(pitch), math.sin(th0), math.cos(th0)
+        x = max(-1.0, min(1.0, sr * cp * c0 + sp * s0))
+        xd = cr * cp * c0 * rolld - sr * sp * c0 * pitchd - sr * cp * s0 * th0d + cp * s0 * pitchd + sp * c0 * th0d
+        return math.pi / 2 - th1 - th2 + math.asin(x), -th1d - th2d + xd / math.sqrt(max(1e-12, 1.0 - x * x))
+
     def fall_angle(self, th0: float, th1: float, th2: float, roll: float, pitch: float) -> float:
-        """θ5 = θ5a + θ5b (eqs. (43)-(49)); up_D·x_B from the deck attitude (eq. (42))."""
-        s = math.sin(roll) * math.cos(pitch) * math.cos(th0) + math.sin(pitch) * math.sin(th0)
-        return math.pi / 2 - th1 - th2 + math.asin(max(-1.0, min(1.0, s)))
+        return self.fall_angle_and_rate(th0, th1, th2, roll, pitch)[0]
 
     def rope_F(self, th2: float, d3: float) -> float:
         """Smooth part of the rope length: l_c = F(θ2, d3) + r2·θ5 (θ1 cancels in the routing)."""
@@ -315,13 +322,7 @@ class CraneTwin:
             [(x[0], x[1]) for x in js[:11]]
         belt = [k * (n * thw - x[0]) + cdamp * (n * thwd - x[1]) for (_, n, k, cdamp), x in zip(self.spin, js[11:])]
         roll, pitch = ship.pos[3], ship.pos[4]
-        rd, pd = ship.vel[3], ship.vel[4]
-        # θ5 target and its rate, eqs. (43)-(49), differentiated by hand
-        sr, cr, sp_, cp, s0, c0 = math.sin(roll), math.cos(roll), math.sin(pitch), math.cos(pitch), math.sin(th0), math.cos(th0)
-        x = sr * cp * c0 + sp_ * s0
-        xd = (cr * cp * c0 * rd - sr * sp_ * c0 * pd - sr * cp * s0 * th0d + cp * s0 * pd + sp_ * c0 * th0d)
-        th5_t = math.pi / 2 - th1 - th2 + math.asin(x)
-        th5_td = -th1d - th2d + xd / math.sqrt(max(1e-12, 1.0 - x * x))
+        th5_t, th5_td = self.fall_angle_and_rate(th0, th1, th2, roll, pitch, th0d, th1d, th2d, ship.vel[3], ship.vel[4])
         pb.setJointMotorControl2(body, self.j["theta5"], pb.POSITION_CONTROL, targetPosition=th5_t,
                                  targetVelocity=th5_td, positionGain=sv["position_gain"],
                                  velocityGain=sv["velocity_gain"], force=sv["max_force"], physicsClientId=c)

@@ -253,12 +253,10 @@ class PlantChecker:
                 ("rejects_garbage", lambda: send(good, raw=b"KBCP\x01\x02" + b"\xff" * 40)),
             ]
             for name, act in negatives:
-                before = seq.value
                 act()
                 moved = self._states(rx, lambda s: s.t > cur.t or s.cmd_seq > good.seq, self.quiet)
                 r.check(name, moved is None,
                         "" if moved is None else f"plant stepped (t={moved.t}, cmd_seq={moved.cmd_seq})")
-                _ = before
                 # valid command to move on; also proves the bad one did not break the session
                 good = command(cur)
                 send(good)

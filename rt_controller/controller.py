@@ -4,7 +4,7 @@ Scheduling (the loop holds no control maths; that is rt_controller.stack):
   * the deadlines are phase-aligned to the plant's STATE stream (first deadline
     ``phase_offset_s`` after the first STATE of the run; one host, one monotonic clock);
   * absolute deadlines on CLOCK_MONOTONIC; the loop sleeps (asyncio, uvloop: 1 ms timer
-    resolution) until ``spin_margin_s`` before the deadline, then spins, draining the UDP
+    resolution) until ``[loop] spin_margin_s`` before the deadline, then spins, draining the UDP
     socket directly so that states arriving during the spin are seen; every tick yields to
     the event loop once so the TCP session is served even at 1 kHz;
   * on an overrun the missed cycles are skipped and counted, never caught up in a burst;
@@ -53,11 +53,6 @@ class RunOptions:
     duration_s: float = 100.0
     key: bytes | None = None
     command_timeout_s: float | None = None   # default 3 control periods (issue 4), NRT 1 s
-    state_timeout_periods: int = 3
-    spin_margin_s: float = 0.0015
-    phase_offset_frac: float = 0.2           # tick 0.2 periods after a STATE arrives: more than the
-                                             # plant's send jitter (measured +-0.6 ms at 100 Hz)
-    rt_priority: int = 80
     cpu: int | None = None
     out: Path | None = None
     progress: bool = True
@@ -141,7 +136,8 @@ class Controller:
         self.seq = proto.SequenceCounter()
         self.knobs: dict = {}
         self.finished = False
-        self.state_timeout_ticks = opt.state_timeout_periods
+        self.loop_cfg = self.cfg["loop"]                # spin margin, phase offset, priority, stream timeout
+        self.state_timeout_ticks = self.loop_cfg["state_timeout_periods"]
         self.t_sim0: float | None = None   # plant time of the run's first tick: durations and logs count from it
         self.diag_counts: dict = {}
         self._diag_last: dict = {}
@@ -213,10 +209,10 @@ class Controller:
                                                           timeout, o.scenario)))
         await self._expect(proto.Accept, 60.0)
         # knobs first (mlockall faults in and locks the heap), then the warm-up absorbs first-call costs
-        self.knobs = realtime_knobs(o.rt_priority, o.cpu) if o.mode != "nrt" else {"mode": "nrt: no RT knobs"}
+        self.knobs = realtime_knobs(self.loop_cfg["rt_priority"], o.cpu) if o.mode != "nrt" else {"mode": "nrt: no RT knobs"}
         await self._warm_up(period)
         # the state stream counts as lost after as long as the plant waits for commands (>= 3 periods)
-        self.state_timeout_ticks = max(o.state_timeout_periods, math.ceil(timeout / period))
+        self.state_timeout_ticks = max(self.loop_cfg["state_timeout_periods"], math.ceil(timeout / period))
         for k, v in self.knobs.items():
             log.info("real-time knob %s: %s", k, v)
         self._tcp.write(self.session.send(proto.Start()))
@@ -360,7 +356,7 @@ class Controller:
 
     async def _run_fixed_rate(self, period: float) -> None:
         p_ns = int(period * 1e9)
-        margin = self.opt.spin_margin_s
+        margin = self.loop_cfg["spin_margin_s"]
         # phase-lock to the plant's paced stream. The plant answers START with one STATE at once
         # (off the pacer's phase), so align coarsely on the third STATE after START, then keep
         # each tick phase_offset after its state's arrival with a slow loop (10% of the error per
@@ -370,7 +366,7 @@ class Controller:
         while (self.latest is None or self.latest.seq <= first_seq + 2) and time.monotonic() < end:
             self._drain_udp()
             await asyncio.sleep(0)
-        offset_ns = int(self.opt.phase_offset_frac * p_ns)
+        offset_ns = int(self.loop_cfg["phase_offset_frac"] * p_ns)
         deadline = self.latest_recv_ns + offset_ns
         used = 0
         stale = 0

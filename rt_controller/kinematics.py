@@ -170,7 +170,7 @@ def translation(x, y, z, o=NUM):
     return o.mat([[1.0, 0.0, 0.0, x], [0.0, 1.0, 0.0, y], [0.0, 0.0, 1.0, z], [0.0, 0.0, 0.0, 1.0]])
 
 
-def _links(p: CraneParams, q, roll, pitch, o):
+def joint_parameters(p: CraneParams, q, roll, pitch, o):
     """DH parameters (θ, d, a, α) of every joint transform, and the derived angles."""
     th0, d1, d2, d3, thw, th6, th7 = (q[i] for i in range(7))
     ang = intermediate_angles(p, d1, d2, o)
@@ -227,7 +227,7 @@ def frames_dh(p: CraneParams, q, roll=0.0, pitch=0.0, o=NUM) -> tuple[dict, dict
     ``q`` = [θ0, d1, d2, d3, θw, θ6, θ7]. Returns (transforms, derived) where derived
     holds θ1, θ2, θb1, θb2, θc1, θc2, θ5, l8 and the App. C cable parts.
     """
-    links, derived = _links(p, q, roll, pitch, o)
+    links, derived = joint_parameters(p, q, roll, pitch, o)
     T: dict = {}
     for name, (parent, link) in _CHAIN.items():
         A = dh(*links[link], o=o)
@@ -330,7 +330,7 @@ def dq_rotation(Q, o=NUM):
 
 def frames_dq(p: CraneParams, q, roll=0.0, pitch=0.0, o=NUM) -> tuple[dict, dict]:
     """^D Q for every frame and centre of mass (eqs. (161)-(200)), and the derived angles."""
-    links, derived = _links(p, q, roll, pitch, o)
+    links, derived = joint_parameters(p, q, roll, pitch, o)
     Q: dict = {}
     for name, (parent, link) in _CHAIN.items():
         A = dq_dh(*links[link], o=o)

@@ -42,7 +42,7 @@ class CraneModel:
     # ------------------------------------------------------------- kinematics
     def derived(self, q, roll=0.0, pitch=0.0) -> dict:
         """θ1, θ2, θb*, θc*, θ5 (rad), l_c and its parts, l8 (m) at configuration q."""
-        _, d = kin._links(self.p, np.asarray(q, dtype=float), roll, pitch, kin.NUM)
+        _, d = kin.joint_parameters(self.p, np.asarray(q, dtype=float), roll, pitch, kin.NUM)
         return d
 
     def frames(self, q, roll=0.0, pitch=0.0) -> dict:
