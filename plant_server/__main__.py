@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import logging
 import signal
 import sys
@@ -76,7 +77,9 @@ def main(argv: list[str] | None = None) -> int:
         task = loop.create_task(serve(plant, args.port, args.data_port))
         await asyncio.wait([task, stop], return_when=asyncio.FIRST_COMPLETED)
         task.cancel()
-        logging.getLogger("crane-plant").info("stats: %s", plant.stats)
+        stats = plant.stats.as_dict(plant.rx.stats if plant.rx else None)
+        logging.getLogger("crane-plant").info("stats: %s", stats)
+        print("STATS " + json.dumps(stats), flush=True)
 
     try:
         asyncio.run(run())

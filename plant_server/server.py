@@ -32,6 +32,7 @@ import numpy as np
 
 import protocol as proto
 from protocol import Mode, Role, SessionState, StateFlag
+from protocol.datachannel import StreamStats
 
 from .config import CONFIGS, PlantConfigError, check_table, read_toml
 from .ship_motion import load_ship_motion
@@ -63,6 +64,11 @@ def load_scenario(name: str, scenario_dir: Path = CONFIGS / "scenarios") -> dict
     return {"meta": meta, "plant": check_table(path, "plant", raw["plant"], SCENARIO_PLANT)}
 
 
+def _merge(a: StreamStats, b: StreamStats) -> StreamStats:
+    return StreamStats(a.received + b.received, a.lost + b.lost, a.duplicated + b.duplicated,
+                       a.reordered + b.reordered, a.rejected + b.rejected)
+
+
 @dataclass
 class PlantStats:
     states_sent: int = 0
@@ -71,6 +77,24 @@ class PlantStats:
     safe_holds: Counter = field(default_factory=Counter)
     sessions: int = 0
     refused: Counter = field(default_factory=Counter)
+    ended_sessions: StreamStats = field(default_factory=StreamStats)   # COMMAND counters of closed sessions
+
+    def as_dict(self, current: "StreamStats | None") -> dict:
+        """All counters; ``commands`` sums the COMMAND stream over every session (plus the open one)."""
+        tot = StreamStats()
+        for st in (self.ended_sessions, current):
+            if st is None:
+                continue
+            tot.received += st.received
+            tot.lost += st.lost
+            tot.duplicated += st.duplicated
+            tot.reordered += st.reordered
+            tot.rejected.update(st.rejected)
+        rej = tot.rejected + Counter({f"refused_{k}": v for k, v in self.refused.items() if k == "no_session"})
+        return {"states_sent": self.states_sent, "commands_applied": self.commands_applied,
+                "late_periods": self.late_periods, "safe_holds": dict(self.safe_holds), "sessions": self.sessions,
+                "refused": dict(self.refused),
+                "commands": {**tot.as_dict(), "rejected": sum(rej.values()), "rejected_by_reason": dict(rej)}}
 
 
 class Plant:
@@ -201,6 +225,8 @@ class Plant:
     def on_session_end(self, conn, why: str) -> None:
         if conn is not self.conn:
             return
+        if self.rx is not None:
+            self.stats.ended_sessions = _merge(self.stats.ended_sessions, self.rx.stats)
         self.conn, self.rx, self.dest = None, None, None
         self.running = False
         self.twin.set_hold(True)

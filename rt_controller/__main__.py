@@ -61,6 +61,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--key-file", type=Path, help="file holding the shared HMAC key")
     ap.add_argument("--command-timeout", type=float, help="plant safe-hold timeout, s (default 3 periods; NRT 1 s)")
     ap.add_argument("--cpu", type=int, help="pin the loop to this CPU")
+    ap.add_argument("--state-port", type=int, default=0, help="bind the STATE socket to this port (default any)")
+    ap.add_argument("--command-addr", type=parse_hostport,
+                    help="send COMMANDs to HOST:PORT instead of the plant's data port (an impairment proxy)")
+    ap.add_argument("--announce-state-port", type=int,
+                    help="ask the plant to send STATE to this port (a proxy's) instead of --state-port")
+    ap.add_argument("--recover", type=float, default=0.0, metavar="S",
+                    help="after a plant safe hold START again; after losing the plant re-handshake for up to S s")
+    ap.add_argument("--config", type=Path, help="controller configuration (default: configs/controller.toml)")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--stall-at", type=float, help=argparse.SUPPRESS)
     ap.add_argument("--stall-ms", type=float, default=0.0, help=argparse.SUPPRESS)
@@ -77,7 +85,9 @@ def main(argv: list[str] | None = None) -> int:
                      duration_s=a.duration or sc["duration_s"],
                      key=a.key_file.read_bytes().strip() if a.key_file else (a.key.encode() if a.key else None), cpu=a.cpu,
                      out=a.out, trajectory_scale=sc["scale"], stall_at_s=a.stall_at, stall_ms=a.stall_ms,
-                     command_timeout_s=a.command_timeout)
+                     command_timeout_s=a.command_timeout, controller_config=a.config, state_port=a.state_port,
+                     command_addr=a.command_addr, announce_state_port=a.announce_state_port, recover_s=a.recover,
+                     rmse_window=sc["window"])
     try:
         import uvloop
         uvloop.install()
@@ -96,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         summary["error"] = summary["lost"]
         rc = 1
     summary.update({"scenario": a.scenario, "modifier": ctrl.stack.modifier.mode, "duration_s": opt.duration_s,
-                    "rmse_window_s": list(sc["window"]), "rmse_m": ctrl.rmse(sc["window"])})
+                    "rmse_window_s": list(sc["window"]), "rmse_m": ctrl.rmse()})
     if a.out:
         ctrl.write(a.out)
         (a.out / "summary.json").write_text(json.dumps(summary, indent=2))

@@ -37,6 +37,7 @@ from protocol import CommandFlag, Mode, Role
 from .model import CraneModel
 from .params import load_controller_config
 from .stack import AntiSwayStack, Measurement
+from .ticklog import TickLog
 from .timing import TickStats
 
 log = logging.getLogger("crane-controller")
@@ -53,6 +54,12 @@ class RunOptions:
     duration_s: float = 100.0
     key: bytes | None = None
     command_timeout_s: float | None = None   # default 3 control periods (issue 4), NRT 1 s
+    controller_config: Path | None = None    # configs/controller.toml unless given
+    state_port: int = 0                       # bind our STATE socket here (0: any)
+    command_addr: tuple[str, int] | None = None   # send COMMANDs here instead of ACCEPT's data port (a proxy)
+    announce_state_port: int | None = None    # tell the plant to send STATE here (a proxy) instead of state_port
+    recover_s: float = 0.0                    # > 0: after a plant STOP re-START; after losing the plant re-handshake for up to this long
+    rmse_window: tuple[float, float] = (5.0, 100.0)
     cpu: int | None = None
     out: Path | None = None
     progress: bool = True
@@ -99,10 +106,14 @@ class _Udp(asyncio.DatagramProtocol):
 
 
 class _Tcp(asyncio.Protocol):
-    def __init__(self, app: "Controller") -> None:
-        self.app = app
+    """The session channel of one connection; a closed old connection (gen) is ignored."""
+
+    def __init__(self, app: "Controller", gen: int) -> None:
+        self.app, self.gen = app, gen
 
     def data_received(self, data) -> None:
+        if self.gen != self.app.gen:
+            return
         self.app.session.receive_data(data)
         try:
             while (m := self.app.session.next_event()) is not None:
@@ -112,14 +123,14 @@ class _Tcp(asyncio.Protocol):
             self.app.lost = "session protocol error"
 
     def connection_lost(self, exc) -> None:
-        if not self.app.finished:
+        if not self.app.finished and self.gen == self.app.gen:
             self.app.lost = "plant closed the session"
 
 
 class Controller:
     def __init__(self, opt: RunOptions, model: CraneModel | None = None) -> None:
         self.opt = opt
-        self.cfg = load_controller_config()
+        self.cfg = load_controller_config(opt.controller_config)
         self.model = model or CraneModel.from_config(dynamics="compiled")
         self.stack = AntiSwayStack(self.model, self.cfg, opt.modifier, opt.trajectory_scale)
         self.session = proto.Session(Role.CONTROLLER, opt.key)
@@ -129,7 +140,6 @@ class Controller:
         self.latest_recv_ns = 0
         self.lost: str | None = None
         self.plant_stops: list[str] = []
-        self.rows: list[tuple] = []
         self.sat = np.array(self.model.p.act_saturation)
         self.last_cmd_u: np.ndarray | None = None
         self._msgs: asyncio.Queue = asyncio.Queue()
@@ -141,6 +151,14 @@ class Controller:
         self.t_sim0: float | None = None   # plant time of the run's first tick: durations and logs count from it
         self.diag_counts: dict = {}
         self._diag_last: dict = {}
+        self.ticklog = TickLog(opt.out / "ticks.csv" if opt.out else None, self.CSV_HEADER, opt.rmse_window)
+        self.gen = 0                       # connection generation (reconnects)
+        self.sessions: list[dict] = []     # one record per session: id, times (s from run start), reason it ended
+        self.recoveries = 0
+        self.elapsed_offset = 0.0          # simulated seconds run in earlier sessions (plant restarts)
+        self.hrt_fault: str | None = None
+        self.last_cmd_wall = 0.0
+        self.t_wall0 = time.monotonic()
 
     # ---------------------------------------------------------------- I/O callbacks
     def on_datagram(self, data: bytes) -> None:
@@ -183,58 +201,148 @@ class Controller:
     async def run(self) -> dict:
         o = self.opt
         loop = asyncio.get_running_loop()
-        for attempt in range(200):
+        period = 1.0 / o.rate_hz
+        # our own socket: uvloop serves it, and the spin phase drains it directly (uvloop's
+        # transport exposes only a pseudo-socket without recv()); it outlives reconnects
+        self._udp_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._udp_sock.bind((o.plant[0], o.state_port))
+        self._udp_sock.setblocking(False)
+        self._udp, _ = await loop.create_datagram_endpoint(lambda: _Udp(self), sock=self._udp_sock)
+        self.t_wall0 = t_start = time.monotonic()
+        try:
+            await self._open_session(period, tries=200)
+            # knobs first (mlockall faults in and locks the heap), then the warm-up absorbs first-call costs
+            self.knobs = (realtime_knobs(self.loop_cfg["rt_priority"], o.cpu) if o.mode != "nrt"
+                          else {"mode": "nrt: no RT knobs"})
+            await self._warm_up(period)
+            for k, v in self.knobs.items():
+                log.info("real-time knob %s: %s", k, v)
+            while True:
+                why = await self._start_and_run(period)
+                if why == "done":
+                    self._end_session("run finished")
+                    break
+                if why == "hrt_fault" or not o.recover_s:
+                    self._end_session(self.lost or f"plant safe hold: {self.plant_stops[-1]}")
+                    if why == "plant_stop":
+                        raise RuntimeError(f"plant went to safe hold: {self.plant_stops[-1]}")
+                    break
+                if why == "plant_stop":          # same session: hold off, then a new START
+                    self.recoveries += 1
+                    log.warning("recovery %d: plant in safe hold (%s); START again in %.1f s", self.recoveries,
+                                self.plant_stops[-1], self.loop_cfg["recover_wait_s"])
+                    await self._idle(self.loop_cfg["recover_wait_s"])
+                    continue
+                self._end_session(self.lost)
+                log.error("plant lost (%s): stopped commanding; re-handshaking for up to %.1f s", self.lost,
+                          o.recover_s)
+                if not await self._reconnect(period):
+                    break
+                self.recoveries += 1
+        finally:
+            self.finished = True
+            gc.enable()
+            self._close_session()
+            await asyncio.sleep(0.05)
+            self._udp.close()
+            self.ticklog.close()
+        return self.summary(time.monotonic() - t_start)
+
+    async def _open_session(self, period: float, tries: int) -> None:
+        """Connect, HELLO/ACCEPT, CONFIGURE/ACCEPT: a new session (new id, new sequence numbers)."""
+        o = self.opt
+        loop = asyncio.get_running_loop()
+        self.gen += 1
+        gen = self.gen
+        for attempt in range(tries):
             try:
-                self._tcp, _ = await loop.create_connection(lambda: _Tcp(self), *o.plant)
+                self._tcp, _ = await loop.create_connection(lambda: _Tcp(self, gen), *o.plant)
                 break
             except OSError:
                 await asyncio.sleep(0.1)
         else:
             raise ConnectionError(f"plant not reachable at {o.plant[0]}:{o.plant[1]}")
-        # our own socket: uvloop serves it, and the spin phase drains it directly (uvloop's
-        # transport exposes only a pseudo-socket without recv())
-        self._udp_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._udp_sock.bind((o.plant[0], 0))
-        self._udp_sock.setblocking(False)
-        self._udp, _ = await loop.create_datagram_endpoint(lambda: _Udp(self), sock=self._udp_sock)
+        self.session = proto.Session(Role.CONTROLLER, o.key)
+        self._msgs = asyncio.Queue()
+        self.lost, self.latest, self.rx = None, None, None
         self._tcp.write(self.session.send(proto.Hello(proto.PROTOCOL_VERSION, "controller", "kbc7", MODEL.dof_names,
                                                       "effort", o.rate_hz, "rt_controller")))
         acc = await self._expect(proto.Accept, 10.0)
         self.rx = proto.DataReceiver(proto.State, MODEL, acc.session_id, o.key)
-        self._plant_data = (o.plant[0], acc.data_port)
+        self._plant_data = o.command_addr or (o.plant[0], acc.data_port)
         self.lim_lo, self.lim_hi = np.array(acc.u_min), np.array(acc.u_max)
-        period = 1.0 / o.rate_hz
         timeout = o.command_timeout_s or (1.0 if o.mode == "nrt" else 3 * period)
-        self._tcp.write(self.session.send(proto.Configure(o.mode, self._udp.get_extra_info("sockname")[1], o.rate_hz,
-                                                          timeout, o.scenario)))
+        state_port = o.announce_state_port or self._udp.get_extra_info("sockname")[1]
+        self._tcp.write(self.session.send(proto.Configure(o.mode, state_port, o.rate_hz, timeout, o.scenario)))
         await self._expect(proto.Accept, 60.0)
-        # knobs first (mlockall faults in and locks the heap), then the warm-up absorbs first-call costs
-        self.knobs = realtime_knobs(self.loop_cfg["rt_priority"], o.cpu) if o.mode != "nrt" else {"mode": "nrt: no RT knobs"}
-        await self._warm_up(period)
         # the state stream counts as lost after as long as the plant waits for commands (>= 3 periods)
         self.state_timeout_ticks = max(self.loop_cfg["state_timeout_periods"], math.ceil(timeout / period))
-        for k, v in self.knobs.items():
-            log.info("real-time knob %s: %s", k, v)
-        self._tcp.write(self.session.send(proto.Start()))
-        t_start = time.monotonic()
+        self.sessions.append({"session_id": f"{acc.session_id:#x}", "opened_s": self._wall(), "starts": 0,
+                              "commands": 0, "ended_s": None, "end_reason": None, "last_command_s": None})
+        log.info("session %#x opened (%s, %.0f Hz, command timeout %.3f s)", acc.session_id, o.mode.upper(),
+                 o.rate_hz, timeout)
+
+    def _wall(self) -> float:
+        return round(time.monotonic() - self.t_wall0, 4)
+
+    def _end_session(self, reason: str | None) -> None:
+        rec = self.sessions[-1] if self.sessions else None
+        if rec is not None and rec["ended_s"] is None:
+            rec["ended_s"], rec["end_reason"] = self._wall(), reason
+            if self.last_cmd_wall:
+                rec["last_command_s"] = round(self.last_cmd_wall - self.t_wall0, 4)
+
+    def _close_session(self) -> None:
         try:
-            if o.mode == "nrt":
-                await self._run_nrt(period)
-            else:
-                await self._run_fixed_rate(period)
-        finally:
-            self.finished = True
-            gc.enable()
-            try:
-                if self.session.state.value == "RUNNING":
-                    self._tcp.write(self.session.send(proto.Stop("run finished")))
+            if self.session.state.value == "RUNNING":
+                self._tcp.write(self.session.send(proto.Stop("run finished")))
+            if self.session.state.value not in ("CLOSED", "IDLE"):
                 self._tcp.write(self.session.send(proto.Error("operator", "run finished")))
-            except proto.ProtocolError:
-                pass
-            await asyncio.sleep(0.05)
+        except (proto.ProtocolError, AttributeError):
+            pass
+        if getattr(self, "_tcp", None) is not None:
             self._tcp.close()
-            self._udp.close()
-        return self.summary(time.monotonic() - t_start)
+
+    async def _idle(self, seconds: float) -> None:
+        """Wait without commanding, keeping the STATE stream drained (uvloop serves the socket)."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not self.lost:
+            await asyncio.sleep(0.01)
+
+    async def _reconnect(self, period: float) -> bool:
+        """Re-handshake with a plant that went away, for up to ``recover_s``; False if it stays away."""
+        done = self.latest.t - self.t_sim0 if (self.latest is not None and self.t_sim0 is not None) else 0.0
+        self.elapsed_offset += max(0.0, done)
+        self.gen += 1                                    # the old connection's events are ignored from here
+        self._close_session()
+        end = time.monotonic() + self.opt.recover_s
+        while time.monotonic() < end:
+            try:
+                await self._open_session(period, tries=1)
+            except (ConnectionError, TimeoutError, RuntimeError, OSError) as exc:
+                log.info("plant not back yet (%s)", exc)
+                await asyncio.sleep(0.2)
+                continue
+            self.t_sim0 = None
+            log.warning("re-handshake done: new session %s after %.2f s", self.sessions[-1]["session_id"],
+                        self.sessions[-1]["opened_s"] - (self.sessions[-2]["ended_s"] or 0.0))
+            return True
+        self.lost = f"plant did not come back within {self.opt.recover_s} s"
+        log.error("%s", self.lost)
+        return False
+
+    async def _start_and_run(self, period: float) -> str:
+        """START, then the loop until the run is done or the plant is lost/stopped."""
+        self.stack.started = False                      # the stack restarts from the measured configuration
+        self._stops_seen = len(self.plant_stops)
+        self._tcp.write(self.session.send(proto.Start()))
+        self.sessions[-1]["starts"] += 1
+        if self.opt.mode == "nrt":
+            return await self._run_nrt(period)
+        return await self._run_fixed_rate(period)
+
+    def _plant_stopped(self) -> bool:
+        return len(self.plant_stops) > self._stops_seen
 
     async def _warm_up(self, period: float, steps: int = 200) -> None:
         """Run a throwaway stack on the plant's READY-state stream before START, so that first
@@ -273,7 +381,7 @@ class Controller:
 
     def _elapsed(self, st: proto.State) -> float:
         """Simulated seconds since the run's first tick (the plant's clock may run before START)."""
-        return 0.0 if self.t_sim0 is None else st.t - self.t_sim0
+        return self.elapsed_offset + (0.0 if self.t_sim0 is None else st.t - self.t_sim0)
 
     def _measure(self, st: proto.State) -> Measurement:
         q = np.array(st.q)
@@ -284,7 +392,7 @@ class Controller:
             # taken against the holding efforts, so that first command is not a jolt
             f = self.model.holding_efforts(q, st.imu.rpy[0], st.imu.rpy[1])
         return Measurement(st.t, q, np.array(st.qd), f, st.imu.rpy[0], st.imu.rpy[1], st.imu.rpy_rate[0],
-                           st.imu.rpy_rate[1])
+                           st.imu.rpy_rate[1], st.imu.rpy[2], (st.imu.acc[1], -st.imu.acc[0], st.imu.acc[2]))
 
     def _tick(self, st: proto.State, dt: float, now_ns: int, late_us: float, deadline_ns: int | None) -> None:
         """One stack step on state ``st`` and one COMMAND; timing recorded."""
@@ -318,6 +426,8 @@ class Controller:
                             st.seq, st.send_time_ns, self.latest_recv_ns, int(flags))
         self._udp.sendto(proto.encode(cmd, self.opt.key), self._plant_data)
         self.stats.commands_sent += 1
+        self.sessions[-1]["commands"] += 1
+        self.last_cmd_wall = time.monotonic()
         self.last_cmd_u = uc
         compute_us = (t1 - t0) / 1e3
         self._diagnose(late_us, compute_us, st.t)
@@ -327,7 +437,7 @@ class Controller:
         if st.cmd_rtt_ns:
             self.stats.record("rtt", st.cmd_rtt_ns / 1e3)
         l8 = out.l8 if out is not None else math.nan
-        self.rows.append((st.t - self.t_sim0, *st.payload_deck, *(out.payload_desired if out is not None else [math.nan] * 3),
+        self.ticklog.append((self._elapsed(st), *st.payload_deck, *(out.payload_desired if out is not None else [math.nan] * 3),
                           l8, out.x_d[3] if out is not None else math.nan, *st.q,
                           *(out.q_d if out is not None else [math.nan] * 7), *uc,
                           *(out.xi if out is not None else [math.nan] * 4), late_us, compute_us,
@@ -341,7 +451,7 @@ class Controller:
                 st = self.latest
                 used = st.seq
                 if self._elapsed(st) >= self.opt.duration_s:
-                    return
+                    return "done"
                 now = time.monotonic_ns()
                 self._tick(st, period, now, 0.0, None)
                 self.stats.ticks += 1
@@ -351,8 +461,9 @@ class Controller:
                           flush=True)
             self._drain_udp()
             await asyncio.sleep(0)
-            if self.plant_stops:
-                raise RuntimeError(f"plant went to safe hold: {self.plant_stops[-1]}")
+            if self._plant_stopped():
+                return "plant_stop"
+        return "lost"
 
     async def _run_fixed_rate(self, period: float) -> None:
         p_ns = int(period * 1e9)
@@ -372,6 +483,8 @@ class Controller:
         stale = 0
         last_line = time.monotonic()
         while not self.lost:
+            if self._plant_stopped() and self.opt.recover_s:
+                return "plant_stop"
             wait = (deadline - time.monotonic_ns()) / 1e9 - margin
             if wait > 0:
                 await asyncio.sleep(wait)
@@ -388,6 +501,8 @@ class Controller:
                 self.stats.skipped_cycles += skip
                 self.stats.miss("late_wakeup", self.latest.t if self.latest else 0.0, now / 1e9)
                 deadline += skip * p_ns
+                if self.opt.mode == "hrt":
+                    return self._hrt_fault("late_wakeup", self.latest.t if self.latest else 0.0)
             this_deadline = deadline
             deadline += p_ns
             self.stats.ticks += 1
@@ -396,38 +511,49 @@ class Controller:
                 stale += 1
                 if self.latest is not None:
                     self.stats.miss("stale_state", st.t, now / 1e9)
+                    if self.opt.mode == "hrt":
+                        return self._hrt_fault("stale_state", st.t)
                 if stale >= self.state_timeout_ticks and self.latest is not None:
                     log.error("state stream lost: no fresh STATE for %d periods; stop commanding", stale)
                     self.lost = "state stream lost"
+                if self._plant_stopped():
+                    return "plant_stop"
                 continue
             stale = 0
             used = st.seq
             phase_err = this_deadline - (self.latest_recv_ns + offset_ns)
             deadline -= max(-500_000, min(500_000, phase_err // 10))
             if self._elapsed(st) >= self.opt.duration_s:
-                return
+                return "done"
             self._tick(st, period, now, late_us, this_deadline)
             if time.monotonic_ns() > this_deadline + p_ns:
                 self.stats.miss("long_compute", st.t, now / 1e9)
-            if self.plant_stops and not (st.flags & proto.StateFlag.RUNNING):
-                raise RuntimeError(f"plant went to safe hold: {self.plant_stops[-1]}")
+                if self.opt.mode == "hrt":
+                    return self._hrt_fault("long_compute", st.t)
+            if self._plant_stopped() and not (st.flags & proto.StateFlag.RUNNING):
+                return "plant_stop"
             if self.opt.progress and time.monotonic() - last_line > 1.0:
                 last_line = time.monotonic()
                 print(f"PROGRESS {self._elapsed(st):.2f} {self.opt.duration_s:.2f} {self.stats.deadline_misses}",
                       flush=True)
                 log.info(self.stats.line())
+        return "lost"
+
+    def _hrt_fault(self, cause: str, t: float) -> str:
+        """HRT (protocol/SPEC.md section 5): our own missed deadline -> STOP, stop commanding."""
+        self.hrt_fault = f"{cause} at t={t - (self.t_sim0 or 0.0):.3f} s"
+        log.error("HRT deadline miss (%s): STOP sent, commanding stopped", self.hrt_fault)
+        try:
+            self._tcp.write(self.session.send(proto.Stop("deadline_miss")))
+        except proto.ProtocolError:
+            pass
+        self.lost = f"HRT deadline miss ({self.hrt_fault})"
+        return "hrt_fault"
 
     # ---------------------------------------------------------------- results
-    def rmse(self, window: tuple[float, float]) -> dict:
-        if not self.rows:
-            return {k: None for k in "xyzl"}
-        a = np.array([r[:9] for r in self.rows], dtype=float)
-        w = (a[:, 0] >= window[0]) & (a[:, 0] <= window[1])
-        if not w.any():
-            return {k: None for k in "xyzl"}
-        err = np.column_stack([a[w, 1] - a[w, 4], a[w, 2] - a[w, 5], a[w, 3] - a[w, 6], a[w, 7] - a[w, 8]])
-        r = np.sqrt(np.nanmean(err**2, axis=0))
-        return dict(zip("xyzl", (float(x) for x in r)))
+    def rmse(self) -> dict:
+        """Payload tracking RMSE (m) over the scenario window (rt_controller/ticklog.py)."""
+        return self.ticklog.rmse()
 
     def summary(self, wall_s: float) -> dict:
         rx = self.rx.stats if self.rx else None
@@ -442,7 +568,8 @@ class Controller:
                           "lost": rx.lost if rx else 0, "rejected": rx.rejected_total if rx else 0,
                           "duplicated": rx.duplicated if rx else 0, "reordered": rx.reordered if rx else 0},
             "realtime_knobs": self.knobs, "plant_stops": self.plant_stops, "lost": self.lost,
-            "sim_time_s": self.rows[-1][0] if self.rows else 0.0,
+            "sim_time_s": self.ticklog.last_t, "t_wall0_monotonic": self.t_wall0, "sessions": self.sessions, "recoveries": self.recoveries,
+            "hrt_fault": self.hrt_fault, "rejected_by_reason": dict(rx.rejected) if rx else {},
         }
 
     CSV_HEADER = (["t", "payload_x", "payload_y", "payload_z", "desired_x", "desired_y", "desired_z", "l8", "l_d"]
@@ -452,10 +579,7 @@ class Controller:
 
     def write(self, out: Path) -> None:
         out.mkdir(parents=True, exist_ok=True)
-        with open(out / "ticks.csv", "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(self.CSV_HEADER)
-            w.writerows(self.rows)
+        self.ticklog.close()                     # ticks.csv was streamed during the run
         self.stats.save(out / "hdr")
         with open(out / "misses.csv", "w", newline="") as f:
             w = csv.writer(f)

@@ -96,6 +96,15 @@ def gravity_up(roll, pitch, o=NUM):
     return o.vec(o.sin(roll) * o.cos(pitch), o.sin(pitch), o.cos(roll) * o.cos(pitch))
 
 
+def apparent_up(roll, pitch, yaw, acc_world, g) -> np.ndarray:
+    """Unit 'up' of the apparent gravity in the deck frame: the direction a plumb line hangs
+    when its pivot accelerates by acc_world (m/s², world axes x = sway, y = −surge, z = heave,
+    9-DOF eq. (19)). Ours, not in the papers: with acc_world = 0 it is gravity_up (eq. (42))."""
+    f_world = np.array([0.0, 0.0, g]) + np.asarray(acc_world, dtype=float)
+    f_deck = world_rotation(roll, pitch, yaw).T @ f_world
+    return f_deck / np.linalg.norm(f_deck)
+
+
 def world_rotation(roll, pitch, yaw) -> np.ndarray:
     """^W R_D = R_z(Ψ) R_x(Φ) R_y(-Θ): deck-frame vectors to world frame, eqs. (37)-(40) / 9-DOF (20)-(22)."""
     cr, sr, cp, sp, cy, sy = (math.cos(-roll), math.sin(-roll), math.cos(pitch), math.sin(pitch),
@@ -248,14 +257,14 @@ def frame6(p: CraneParams, x4, roll=0.0, pitch=0.0, o=NUM):
     return T
 
 
-def plumb_sway_angles(R_D6, roll, pitch, o=NUM):
+def plumb_sway_angles(R_D6, roll, pitch, o=NUM, up=None):
     """θ6, θ7 at which the rope hangs along the world vertical (eqs. (67)-(70), general form).
 
     The rope's direction in frame 6 is (cθ6 cθ7, sθ6 cθ7, sθ7) (Table 1: R_z(θ6) R_x(90°) R_z(θ7));
     setting it to gravity seen from frame 6 gives θ7 = asin(g_z), θ6 = atan2(g_y, g_x). At θ0 = 0
     this is the paper's θ6,dm = π/2 and |θ7,dm| = |Φp| (eq. (68) with φ_offset = 0; eq. (70) is missing).
     """
-    up = gravity_up(roll, pitch, o)
+    up = gravity_up(roll, pitch, o) if up is None else up      # or a given (apparent) up direction
     g6 = -(R_D6.T @ up)
     return o.atan2(g6[1], g6[0]), o.asin(g6[2])
 

@@ -199,12 +199,13 @@ CONTROLLER_SCHEMA = {
                                         "l_from", "l_until", "scale")},
     "modifier": {"mode": "str", "rho_x_per_s": "float", "rho_y_per_s": "float", "rho_z_per_s": "float",
                  "rho_l_per_s": "float", "xi_x_bounds": "range", "xi_y_bounds": "range", "xi_z_bounds": "range",
-                 "xi_l_bounds": "range", "xi_initial": "vec4"},
+                 "xi_l_bounds": "range", "xi_initial": "vec4", "plumb": "str",
+                 "damping_per_s": "float", "damping_leak_s": "float", "damping_limit_m": "float"},
     "optimizer": {"kappa": "float", "i_max": "int", "delta_max_per_s": "vec4", "tolerance_m": "float"},
     "smc": {k: "vec7" for k in ("lambda", "k_alpha", "phi_alpha", "k_beta", "phi_beta")},
     "reference": {"omega": "float", "zeta": "float"},
     "loop": {"spin_margin_s": "float", "phase_offset_frac": "float", "rt_priority": "int",
-             "state_timeout_periods": "int"},
+             "state_timeout_periods": "int", "recover_wait_s": "float"},
     "diagnostics": {k: "float" for k in ("warn_lateness_us", "error_lateness_us", "warn_compute_us", "error_compute_us")},
 }
 
@@ -219,6 +220,13 @@ def load_controller_config(path: str | Path | None = None) -> dict:
     out = {sec: take_table(path, tbl, sec, spec) for sec, spec in CONTROLLER_SCHEMA.items()}
     if out["modifier"]["mode"] not in ("off", "static", "selftune"):
         raise _err(path, "[modifier] mode", f"expected off, static or selftune, got {out['modifier']['mode']!r}")
+    if out["modifier"]["plumb"] not in ("tilt", "apparent"):
+        raise _err(path, "[modifier] plumb", f"expected tilt or apparent, got {out['modifier']['plumb']!r}")
+    for key in ("damping_per_s", "damping_limit_m"):
+        if out["modifier"][key] < 0:
+            raise _err(path, f"[modifier] {key}", "must be >= 0")
+    if out["modifier"]["damping_leak_s"] <= 0:
+        raise _err(path, "[modifier] damping_leak_s", "must be > 0 s")
     if out["optimizer"]["i_max"] < 1:
         raise _err(path, "[optimizer] i_max", "must be >= 1")
     return out

@@ -17,10 +17,11 @@ import os
 import secrets
 import shutil
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
+
+from .launch import Launcher, free_udp_port
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
@@ -91,6 +92,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="plant safe-hold timeout, s (default: 3 periods in HRT, 0.5 s in SRT, 1 s in NRT). SRT tolerates "
                          "late commands by definition; a lost link, not a 100 ms machine stall, should stop the crane")
     ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--impair", metavar="SPEC", help='UDP impairment proxy, e.g. "loss=5%%,delay=2ms,jitter=1ms" '
+                    "(impair/spec.py)")
+    ap.add_argument("--recover", type=float, metavar="S", help="controller --recover S (safe hold / plant loss)")
+    ap.add_argument("--controller-config", type=Path, help="controller TOML (default: configs/controller.toml)")
     a = ap.parse_args(argv)
     out = a.out.resolve()
     if out.exists():
@@ -100,56 +105,50 @@ def main(argv: list[str] | None = None) -> int:
     if not scen.exists():
         print(f"crane-run: no scenario {a.scenario!r} ({scen} not found)", file=sys.stderr)
         return 2
-    for f in [CONFIGS / "crane" / "kbc7.toml", CONFIGS / "controller.toml", CONFIGS / "plant.toml", scen,
+    if a.impair:
+        from impair import ImpairSpecError, parse
+        try:
+            parse(a.impair)
+        except ImpairSpecError as exc:
+            print(f"crane-run: {exc}", file=sys.stderr)
+            return 2
+    ctrl_cfg = (a.controller_config or CONFIGS / "controller.toml").resolve()
+    if not ctrl_cfg.exists():
+        print(f"crane-run: no controller configuration {ctrl_cfg}", file=sys.stderr)
+        return 2
+    for f in [CONFIGS / "crane" / "kbc7.toml", ctrl_cfg, CONFIGS / "plant.toml", scen,
               *sorted((CONFIGS / "ship").glob("*.toml"))]:
         shutil.copy(f, out / "config" / f.name)
     key = secrets.token_hex(16)
     (out / "config" / "resolved.json").write_text(json.dumps(vars(a) | {"out": str(out), "hmac": "random per run"},
                                                             indent=2, default=str))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    procs: list[subprocess.Popen] = []
-
-    def cleanup(*_):
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(5)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
-
+    L = Launcher(out, env)
     old_int = signal.signal(signal.SIGINT, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     summary = None
     try:
-        plant_log = open(out / "plant.log", "w")
         pin = (os.cpu_count() or 1) >= 2 and a.mode != "nrt"
-        plant_cmd = [sys.executable, "-m", "plant_server", "--port", "0", "--data-port", "0", "--key", key]
-        if pin:   # plant on CPU 1 (SCHED_FIFO 70), controller on CPU 0 (SCHED_FIFO 80): no migrations
-            plant_cmd += ["--cpu", "1", "--rt-priority", "70"]
-        plant = subprocess.Popen(plant_cmd,
-                                 cwd=ROOT, stdout=subprocess.PIPE, stderr=plant_log, text=True, env=env)
-        procs.append(plant)
-        line = plant.stdout.readline()
-        if not line.startswith("LISTENING "):
-            print(f"crane-run: the plant did not start; see {out / 'plant.log'}", file=sys.stderr)
-            return 1
-        port = json.loads(line[len("LISTENING "):])["session_port"]
-        cmd = [sys.executable, "-m", "rt_controller", "--plant", f"127.0.0.1:{port}", "--mode", a.mode,
+        # plant on CPU 1 (SCHED_FIFO 70), controller on CPU 0 (SCHED_FIFO 80): no migrations
+        ports = L.start_plant(key, ["--cpu", "1", "--rt-priority", "70"] if pin else [])
+        cmd = ["--plant", f"127.0.0.1:{ports['session_port']}", "--mode", a.mode,
                "--rate", str(a.rate), "--scenario", a.scenario, "--key", key, "--out", str(out)]
+        if a.impair:
+            state_port = free_udp_port()
+            px = L.start_proxy(a.impair, ports["data_port"], state_port)
+            cmd += ["--state-port", str(state_port), "--command-addr", f"127.0.0.1:{px['cmd_port']}",
+                    "--announce-state-port", str(px["state_port"])]
         if pin:
             cmd += ["--cpu", "0"]
         timeout = a.command_timeout or {"hrt": 3.0 / a.rate, "srt": 0.5, "nrt": 1.0}[a.mode]
-        cmd += ["--command-timeout", str(timeout)]
+        cmd += ["--command-timeout", str(timeout), "--config", str(ctrl_cfg)]
         if a.modifier:
             cmd += ["--modifier", a.modifier]
         if a.duration:
             cmd += ["--duration", str(a.duration)]
-        ctrl_log = open(out / "controller.log", "w")
-        ctrl = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=ctrl_log, text=True, env=env)
-        procs.append(ctrl)
-        (out / "pids.json").write_text(json.dumps({"plant": plant.pid, "controller": ctrl.pid}))
+        if a.recover:
+            cmd += ["--recover", str(a.recover)]
+        ctrl = L.start_controller(cmd)
+        (out / "pids.json").write_text(json.dumps(L.pids()))
         started = time.monotonic()
         tty = sys.stderr.isatty()
         for line in ctrl.stdout:
@@ -162,11 +161,18 @@ def main(argv: list[str] | None = None) -> int:
         ctrl.wait()
         if tty:
             print(file=sys.stderr)
+        if summary is not None:
+            summary["plant"] = L.stop("plant")
+            if a.impair:
+                summary["impairment"] = L.stop("proxy")
     except KeyboardInterrupt:
         print("\ncrane-run: interrupted; stopping both processes", file=sys.stderr)
         return 130
+    except RuntimeError as exc:
+        print(f"crane-run: {exc}", file=sys.stderr)
+        return 1
     finally:
-        cleanup()
+        L.cleanup()
         signal.signal(signal.SIGINT, old_int)
     if summary is None:
         print(f"crane-run: the controller ended without a summary; see {out / 'controller.log'}", file=sys.stderr)

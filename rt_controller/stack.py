@@ -16,10 +16,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import expm
 
+from . import kinematics as kin
 from .optimizer import TrajectoryOptimizer
 from .smc import SlidingModeController, SmcGains
 from .trajectory import DesiredTrajectory
-from .trajectory_modifier import TrajectoryModifier
+from .trajectory_modifier import SwayDamper, TrajectoryModifier
 
 
 @dataclass
@@ -34,6 +35,8 @@ class Measurement:
     pitch: float
     roll_rate: float
     pitch_rate: float
+    yaw: float = 0.0
+    acc_world: tuple = (0.0, 0.0, 0.0)   # ship translational acceleration at the IMU (m/s², world axes)
 
 
 @dataclass
@@ -90,6 +93,8 @@ class AntiSwayStack:
             traj["scale"] = scale
         self.trajectory = DesiredTrajectory.from_config(traj)
         self.modifier = TrajectoryModifier.from_config(cfg["modifier"], modifier)
+        self.damper = SwayDamper.from_config(cfg["modifier"])
+        self.apparent = cfg["modifier"]["plumb"] == "apparent"
         self.optimizer = TrajectoryOptimizer(model, cfg["optimizer"], model.p.strokes)
         self.smc = SlidingModeController(model, SmcGains.from_config(cfg["smc"], model.p.act_b))
         self.started = False
@@ -103,6 +108,7 @@ class AntiSwayStack:
         q_d0 = np.concatenate([q[:5], [math.pi / 2, 0.0]])
         self.ref = ReferenceFilter(self.cfg["reference"]["omega"], self.cfg["reference"]["zeta"], q_d0)
         self.modifier.xi = np.array(self.cfg["modifier"]["xi_initial"], dtype=float)
+        self.damper.reset()
         self.started = True
 
     def step(self, m: Measurement, dt: float) -> StackOutput:
@@ -115,8 +121,18 @@ class AntiSwayStack:
         # errors for self-tuning (signs in trajectory_modifier's docstring)
         tip, payload, l8 = model.dyn.kin7(q, m.roll, m.pitch)
         e = np.array([payload[0] - x_d[0], payload[1] - x_d[1], x_d[2] - tip[2], x_d[3] - l8])
-        self.modifier.update(dt, m.roll, m.pitch, e)
-        x_dm = self.modifier.modify(x_d, m.roll, m.pitch, model.dyn.plumb_sway(self.x_prev, m.roll, m.pitch))
+        if self.apparent:
+            up = kin.apparent_up(m.roll, m.pitch, m.yaw, m.acc_world, model.p.g)
+            R6 = kin.frame6(model.p, self.x_prev, m.roll, m.pitch)[:3, :3]
+            plumb = kin.plumb_sway_angles(R6, m.roll, m.pitch, up=up)
+        else:
+            up, plumb = None, model.dyn.plumb_sway(self.x_prev, m.roll, m.pitch)
+        self.modifier.update(dt, m.roll, m.pitch, e, up)
+        offset = (0.0, 0.0)
+        if self.modifier.mode != "off":
+            u = kin.gravity_up(m.roll, m.pitch) if up is None else up
+            offset = self.damper.step(dt, (payload - tip)[:2] + l8 * np.asarray(u)[:2])
+        x_dm = self.modifier.modify(x_d, m.roll, m.pitch, plumb, up, offset)
         res = self.optimizer.solve(self.x_prev, x_dm[:3], x_dm[3], m.roll, m.pitch, dt)
         self.x_prev = res.x
         raw = np.concatenate([res.x, [res.theta_w, x_dm[4], x_dm[5]]])

@@ -21,6 +21,19 @@ e_x, e_y = actual − desired payload position ("pulled too far along X_D" is po
 e_z, e_l = desired − actual tip height and cable length (a heavier crane sags, ξz grows).
 Modes: ``off`` (x_dm = x_d ..., no anti-sway), ``static`` (ξ fixed at its initial value,
 eqs. (63)-(66)), ``selftune``.
+
+Two extensions of ours, both configuration ([modifier] in configs/controller.toml) and both
+off in the paper's setting (plumb = "tilt", damping_per_s = 0):
+- plumb = "apparent": the tilt terms tan Θr, tan Φp and cos Θr cos Φp of (71)-(74) become the
+  components u_x/u_z, u_y/u_z and u_z of the apparent-gravity direction u (gravity plus the
+  ship's measured translational acceleration, kinematics.apparent_up), the direction the rope
+  hangs in quasi-statically. With zero acceleration, u_x/u_z = tan Θr, u_z = cos Θr cos Φp and
+  u_y/u_z = tan Φp / cos Θr (≈ tan Φp).
+- SwayDamper: the paper's modifier is quasi-static, so an undamped free swing of the
+  payload (natural frequency √(g/l), excited by the ship and by the trajectory's steps)
+  passes through it untouched. The damper moves the tip target by o with
+  ȯ = c δ − o/τ, δ = (payload − tip)_xy − (plumb offset)_xy, so that the tip acceleration
+  is c δ̇ in the swing band: δ̈ + c δ̇ + ω² δ = 0, damping ratio c / (2ω).
 """
 from __future__ import annotations
 
@@ -52,13 +65,16 @@ class TrajectoryModifier:
                    np.array([cfg["xi_x_bounds"], cfg["xi_y_bounds"], cfg["xi_z_bounds"], cfg["xi_l_bounds"]], float),
                    np.array(cfg["xi_initial"], dtype=float))
 
-    def update(self, dt: float, roll: float, pitch: float, e: np.ndarray) -> None:
-        """Eqs. (75)-(78): one control step with errors e = [e_x, e_y, e_z, e_l] (m)."""
+    def update(self, dt: float, roll: float, pitch: float, e: np.ndarray, up=None) -> None:
+        """Eqs. (75)-(78): one control step with errors e = [e_x, e_y, e_z, e_l] (m).
+
+        With an apparent up direction ``up`` the signs compare with u_x/u_z, u_y/u_z."""
         if self.mode != "selftune":
             return
         xi, lo, hi, rho = self.xi, self.bounds[:, 0], self.bounds[:, 1], self.rho_per_s * dt
-        for i, ang in ((0, roll), (1, pitch)):
-            same = _sgn(e[i]) == _sgn(math.tan(ang))
+        tilt = (math.tan(roll), math.tan(pitch)) if up is None else (up[0] / up[2], up[1] / up[2])
+        for i in (0, 1):
+            same = _sgn(e[i]) == _sgn(tilt[i])
             if same and xi[i] > lo[i]:
                 xi[i] -= rho[i]
             elif not same and xi[i] < hi[i]:
@@ -69,14 +85,50 @@ class TrajectoryModifier:
                 # (as written, a ξ that reached its bound could never move again)
                 xi[i] += e[i] * rho[i]
 
-    def modify(self, xd: np.ndarray, roll: float, pitch: float, sway_plumb=(math.pi / 2, 0.0)) -> np.ndarray:
+    def modify(self, xd: np.ndarray, roll: float, pitch: float, sway_plumb=(math.pi / 2, 0.0), up=None,
+               offset=(0.0, 0.0)) -> np.ndarray:
         """Eqs. (71)-(74), (67)-(70): [x, y, z, l]_d (tip target and cable length) -> [x, y, z, l, θ6, θ7]_dm.
 
-        With the modifier off the sway targets are the deck-frame vertical (π/2, 0): no
-        compensation of the ship's tilt at all."""
+        ``up``: apparent up direction (deck frame) replacing the tilt terms (module docstring);
+        ``offset``: the SwayDamper's tip offset (m, deck x, y). With the modifier off the sway
+        targets are the deck-frame vertical (π/2, 0): no compensation of the ship's motion at all."""
         x, y, z, l = xd
         if self.mode == "off":
             return np.array([x, y, z, l, math.pi / 2, 0.0])
         xi = self.xi
-        return np.array([x + (1 + xi[0]) * l * math.tan(roll), y + (1 + xi[1]) * l * math.tan(pitch), z + xi[2],
-                         l / (math.cos(roll) * math.cos(pitch)) + xi[3], sway_plumb[0], sway_plumb[1]])
+        if up is None:
+            tx, ty, cz = math.tan(roll), math.tan(pitch), math.cos(roll) * math.cos(pitch)
+        else:
+            tx, ty, cz = up[0] / up[2], up[1] / up[2], up[2]
+        return np.array([x + (1 + xi[0]) * l * tx + offset[0], y + (1 + xi[1]) * l * ty + offset[1], z + xi[2],
+                         l / cz + xi[3], sway_plumb[0], sway_plumb[1]])
+
+
+@dataclass
+class SwayDamper:
+    """Tip-target offset that damps the payload's swing (ours; module docstring).
+
+    c (1/s): gain, damping ratio c/(2√(g/l)); tau (s): leak, so a steady δ (model error)
+    gives a bounded offset c·τ·δ instead of a drift; limit (m): |offset| per axis.
+    """
+
+    c: float
+    tau: float
+    limit: float
+    o: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+    @classmethod
+    def from_config(cls, cfg: dict) -> "SwayDamper":
+        return cls(cfg["damping_per_s"], cfg["damping_leak_s"], cfg["damping_limit_m"])
+
+    def reset(self) -> None:
+        self.o = np.zeros(2)
+
+    def step(self, dt: float, delta_xy) -> np.ndarray:
+        """One step of ȯ = c δ − o/τ (exact for a held δ); δ in m (deck x, y). Returns o (m)."""
+        if self.c == 0.0:
+            return self.o
+        k = math.exp(-dt / self.tau)
+        self.o = np.clip(k * self.o + (1.0 - k) * self.tau * self.c * np.asarray(delta_xy, dtype=float),
+                         -self.limit, self.limit)
+        return self.o

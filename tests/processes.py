@@ -44,3 +44,53 @@ def plant_process(*extra: str, key: str | None = None, timeout: float = 30.0):
                 proc.kill()
                 proc.wait(5)
         err.close()
+
+
+@contextmanager
+def spawned(args: list[str], log: Path, stdout=subprocess.PIPE):
+    """Any child process (stderr to ``log``), ended at exit however the test went: SIGTERM, then SIGKILL."""
+    f = open(log, "w")
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=stdout, stderr=f, text=True)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+        f.close()
+
+
+def wait_for_line(path: Path, text: str, timeout: float) -> str:
+    """Poll a log file until a line containing ``text`` appears; return it (or fail)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        for line in path.read_text().splitlines():
+            if text in line:
+                return line
+        time.sleep(0.05)
+    raise AssertionError(f"no line with {text!r} in {path} within {timeout} s:\n{path.read_text()[-2000:]}")
+
+
+def stop_with_stats(proc: subprocess.Popen, timeout: float = 10.0) -> dict:
+    """SIGTERM a plant or proxy and return the JSON of its final ``STATS`` line."""
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=timeout)
+    for line in out.splitlines():
+        if line.startswith("STATS "):
+            return json.loads(line[len("STATS "):])
+    raise AssertionError(f"no STATS line in {out[-1000:]!r}")
+
+
+def free_port(kind=None) -> int:
+    import socket
+    with socket.socket(socket.AF_INET, kind or socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+CONTROLLER = [sys.executable, "-m", "rt_controller"]
+PLANT = [sys.executable, "-m", "plant_server"]

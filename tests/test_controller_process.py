@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -165,22 +166,38 @@ def test_crane_run_stops_both_processes_on_ctrl_c(tmp_path):
     assert not alive, alive
 
 
-def _nrt_rmse(tmp_path, modifier: str) -> dict:
-    out = tmp_path / modifier
-    r = subprocess.run([sys.executable, "-m", "rt_controller.run", "--scenario", "s1-rotations", "--mode", "nrt",
-                        "--modifier", modifier, "--out", str(out), "--no-plots"], cwd=ROOT, capture_output=True,
-                       text=True, timeout=600)
+def _nrt_rmse(tmp_path, modifier: str, scenario: str = "s1-nominal", config: Path | None = None) -> dict:
+    out = tmp_path / f"{scenario}-{modifier}"
+    extra = ["--controller-config", str(config)] if config else []
+    r = subprocess.run([sys.executable, "-m", "rt_controller.run", "--scenario", scenario, "--mode", "nrt",
+                        "--modifier", modifier, "--out", str(out), "--no-plots", *extra], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     return json.loads((out / "summary.json").read_text())["rmse_m"]
 
 
-def test_static_modifier_cuts_tilt_induced_payload_error(tmp_path):
-    """Scenario 1 on a ship that rolls and pitches (sea state 6 rotations; NRT: deterministic):
-    the deck-frame trajectory modifier (eqs. (63)-(66)) cuts the x/y-average payload RMSE by
-    >= 25% against no modifier (measured 35%; the paper reports 63% with its ShipMo3D motion),
-    with z and cable length tracked within 5 cm. With the full synthetic sea state, whose surge,
-    sway and heave the deck-frame modifier cannot compensate, the reduction is a few percent."""
-    off, static = _nrt_rmse(tmp_path, "off"), _nrt_rmse(tmp_path, "static")
+def test_anti_sway_on_scenario_1(tmp_path):
+    """Issue 5 acceptance, s1-nominal (full sea state 6), NRT (deterministic lockstep):
+    self-tuning cuts the x/y-average payload RMSE by >= 60% against no modifier (measured
+    76.5%, paper 73%), static by >= 50% (measured 76.3%), and self-tuning tracks z and the
+    cable length within 5 cm (measured 2.0 cm, 0.45 cm). Configuration: configs/controller.toml
+    (apparent plumb, sway damper, xi_x,y in [-0.5, 0.5])."""
+    off, static, tuned = (_nrt_rmse(tmp_path, m) for m in ("off", "static", "selftune"))
+    xy = lambda r: (r["x"] + r["y"]) / 2
+    assert xy(tuned) <= 0.40 * xy(off), (off, tuned)
+    assert xy(static) <= 0.50 * xy(off), (off, static)
+    assert tuned["z"] < 0.05 and tuned["l"] < 0.05, tuned
+
+
+def test_paper_modifier_alone_on_a_rolling_pitching_ship(tmp_path):
+    """The paper's modifier as written (plumb = tilt, no damper), on a ship that only rolls and
+    pitches: static cuts the x/y-average payload RMSE by >= 25% against off (measured 35%)."""
+    cfg = (ROOT / "configs" / "controller.toml").read_text()
+    cfg = cfg.replace('plumb = "apparent"', 'plumb = "tilt"').replace("damping_per_s = 1.5", "damping_per_s = 0.0")
+    assert 'plumb = "tilt"' in cfg and "damping_per_s = 0.0" in cfg
+    path = tmp_path / "paper.toml"
+    path.write_text(cfg)
+    off, static = (_nrt_rmse(tmp_path, m, "s1-rotations", path) for m in ("off", "static"))
     xy = lambda r: (r["x"] + r["y"]) / 2
     assert xy(static) <= 0.75 * xy(off), (off, static)
     assert static["z"] < 0.05 and static["l"] < 0.05, static

@@ -1,0 +1,92 @@
+"""Starting and ending the run's OS processes: plant, optional impairment proxy, controller.
+
+Shared by crane-run and crane-soak. Each child's first stdout line is ``LISTENING {json}``
+(plant, proxy); at SIGTERM the plant and the proxy print ``STATS {json}``, which
+``stop`` returns. ``cleanup`` always ends every child it started (SIGTERM, then SIGKILL).
+"""
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port free now (bound and released; loopback runs only, so a race is unlikely)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+class Launcher:
+    def __init__(self, out: Path, env: dict) -> None:
+        self.out, self.env = out, env
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._logs = []
+
+    def _start(self, name: str, cmd: list[str], stdout=subprocess.PIPE) -> subprocess.Popen:
+        log = open(self.out / f"{name}.log", "w")
+        self._logs.append(log)
+        p = subprocess.Popen(cmd, cwd=ROOT, stdout=stdout, stderr=log, text=True, env=self.env)
+        self.procs[name] = p
+        return p
+
+    def _listening(self, name: str) -> dict:
+        line = self.procs[name].stdout.readline()
+        if not line.startswith("LISTENING "):
+            raise RuntimeError(f"the {name} did not start; see {self.out / (name + '.log')}")
+        return json.loads(line[len("LISTENING "):])
+
+    def start_plant(self, key: str, extra: list[str] = ()) -> dict:
+        self._start("plant", [sys.executable, "-m", "plant_server", "--port", "0", "--data-port", "0",
+                              "--key", key, *extra])
+        return self._listening("plant")
+
+    def start_proxy(self, spec: str, plant_data_port: int, controller_state_port: int) -> dict:
+        """crane-impair between the two: returns its cmd_port and state_port."""
+        self._start("proxy", [sys.executable, "-m", "impair", "--spec", spec,
+                              "--to-plant", f"127.0.0.1:{plant_data_port}",
+                              "--to-controller", f"127.0.0.1:{controller_state_port}",
+                              "--stats", str(self.out / "impair.json")])
+        return self._listening("proxy")
+
+    def start_controller(self, args: list[str]) -> subprocess.Popen:
+        return self._start("controller", [sys.executable, "-m", "rt_controller", *args])
+
+    def pids(self) -> dict:
+        return {n: p.pid for n, p in self.procs.items()}
+
+    def stop(self, name: str, timeout: float = 10.0) -> dict | None:
+        """SIGTERM one child, wait, and return its ``STATS`` line (plant, proxy) if it printed one."""
+        p = self.procs.get(name)
+        if p is None:
+            return None
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+        try:
+            rest, _ = p.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            rest, _ = p.communicate(timeout=5)
+        for line in (rest or "").splitlines():
+            if line.startswith("STATS "):
+                return json.loads(line[len("STATS "):])
+        return None
+
+    def cleanup(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs.values():
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+        for f in self._logs:
+            f.close()

@@ -1,0 +1,246 @@
+"""Issue 6: safe states under faults, through real processes on loopback.
+
+Each test starts its own plant / controller / proxy and ends them however it goes
+(tests/processes.py). Timing assertions carry the tolerances of this shared 2-core
+machine (it stalls for 50-235 ms now and then; cyclictest sees the same stalls).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import protocol as proto
+from protocol import StateFlag
+from protocol.limits import MAX_DATAGRAM_BYTES
+from tests.processes import (CONTROLLER, PLANT, ROOT, free_port, plant_process, spawned, stop_with_stats,
+                             wait_for_line)
+
+KEY = "fault-test-key-0123456789abcdef"
+
+
+def _summary(stdout: str) -> dict:
+    lines = [l for l in stdout.splitlines() if l.startswith("SUMMARY ")]
+    assert lines, stdout[-2000:]
+    return json.loads(lines[-1][len("SUMMARY "):])
+
+
+def _run(tmp_path, name, *args, timeout=300):
+    out = tmp_path / name
+    r = subprocess.run([sys.executable, "-m", "rt_controller.run", "--out", str(out), "--no-plots", *args],
+                       cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    s = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else None
+    return r, s, out
+
+
+def _commands(out) -> np.ndarray:
+    rows = list(csv.DictReader(open(out / "ticks.csv")))
+    return np.array([[float(r[f"u_{n}"]) for n in proto.ACTUATORS] for r in rows]), rows
+
+
+def test_impaired_link_still_tracks(tmp_path, crane_model):
+    """5% loss, 2 ms +- 1 ms delay, 1% duplication and reordering (both directions), SRT
+    s1-nominal for 30 s: payload RMSE within 2x the clean run's, never a non-finite or
+    out-of-limit command, and the impairments really happened and were counted."""
+    base = ["--scenario", "s1-nominal", "--mode", "srt", "--duration", "30"]
+    r0, clean, _ = _run(tmp_path, "clean", *base)
+    assert r0.returncode == 0, r0.stdout + r0.stderr
+    spec = "loss=5%,delay=2ms,jitter=1ms,dup=1%,reorder=1%,seed=11"
+    r1, imp, out = _run(tmp_path, "impaired", *base, "--impair", spec)
+    assert r1.returncode == 0, r1.stdout + r1.stderr
+    for k in "xyzl":
+        assert imp["rmse_m"][k] <= 2.0 * clean["rmse_m"][k] + 0.005, (k, clean["rmse_m"], imp["rmse_m"])
+    u, _ = _commands(out)
+    lim = np.array(crane_model.p.act_saturation)
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= lim + 1e-6)
+    px = imp["impairment"]
+    for leg in ("cmd", "state"):
+        assert px[leg]["lost"] > 0 and px[leg]["duplicated"] > 0 and px[leg]["reordered"] > 0, px
+    d = imp["datagrams"]                          # the controller saw the STATE stream's damage
+    assert d["lost"] > 0 and d["duplicated"] > 0 and d["reordered"] > 0, d
+    pc = imp["plant"]["commands"]                 # and the plant the COMMAND stream's
+    assert pc["lost"] > 0 and pc["duplicated"] > 0, pc
+    assert imp["nonfinite_suppressed"] == 0
+
+
+def test_command_blackout_safe_hold_then_new_start(tmp_path):
+    """A command blackout longer than the plant's timeout (1.2 s vs 0.5 s): the plant enters
+    safe hold within timeout + 1 period (+ this machine's slack), reports it (STOP
+    command_timeout), stays held until a new START, and the controller reports the loss."""
+    r, s, out = _run(tmp_path, "blackout", "--scenario", "level-hold", "--mode", "srt", "--duration", "8",
+                     "--command-timeout", "0.5", "--impair", "cmd:blackout=3s+1.2s", "--recover", "10")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert s["plant_stops"] == ["command_timeout"], s["plant_stops"]
+    assert s["plant"]["safe_holds"] == {"command_timeout": 1}
+    assert s["recoveries"] == 1 and s["sessions"][0]["starts"] == 2
+    assert "plant stopped the session: command_timeout" in (out / "controller.log").read_text()
+    _, rows = _commands(out)
+    t = np.array([float(x["t"]) for x in rows])
+    held = np.array([int(x["flags"]) & StateFlag.SAFE_HOLD != 0 for x in rows])
+    running = np.array([int(x["flags"]) & StateFlag.RUNNING != 0 for x in rows])
+    onset = t[np.argmax(held & (t > 1.0))]
+    # the blackout starts 3 s after the first COMMAND (~ t = 0): hold within 0.5 s + a period
+    assert 3.0 + 0.45 <= onset <= 3.0 + 0.5 + 0.01 + 0.25, onset
+    after = t > onset
+    release = t[np.argmax(after & ~held)]
+    assert release >= onset + 0.9                         # only after the new START (1 s later)
+    assert held[(t >= onset) & (t < release)].all()
+    assert running[t > release + 0.5].all() and not held[t > release + 0.5].any()
+
+
+def test_controller_killed_and_restarted_gets_a_new_session(tmp_path):
+    """kill -9 the controller mid-run, start another: a new session (new id) is negotiated, and
+    the plant rejects, and counts, every COMMAND of the old session sent after the restart."""
+    with plant_process("--key", KEY) as (plant, ports, plant_log):
+        args = [*CONTROLLER, "--plant", f"127.0.0.1:{ports['session_port']}", "--mode", "srt", "--scenario",
+                "level-hold", "--key", KEY, "--command-timeout", "0.5"]
+        log1 = tmp_path / "c1.log"
+        with spawned([*args, "--duration", "60"], log1) as c1:
+            old = int(wait_for_line(log1, "session 0x", 60).split("session ")[1].split()[0], 16)
+            wait_for_line(log1, "C:     202", 30)                # ~2 s of commanding
+            c1.send_signal(signal.SIGKILL)
+            c1.wait(5)
+        log2 = tmp_path / "c2.log"
+        with spawned([*args, "--duration", "4"], log2) as c2:
+            new = int(wait_for_line(log2, "session 0x", 60).split("session ")[1].split()[0], 16)
+            wait_for_line(log2, "C:     102", 30)
+            # the old session's COMMANDs (right key, right format, fresh sequence numbers)
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            n = 300
+            for k in range(n):
+                cmd = proto.Command(old, 10**6 + k, time.monotonic_ns(), (0.0, 5e5, 0.0, 0.0, 0.0), 10**6, 0, 0, 0)
+                sock.sendto(proto.encode(cmd, KEY.encode()), ("127.0.0.1", ports["data_port"]))
+                time.sleep(0.002)
+            sock.close()
+            out2, _ = c2.communicate(timeout=60)
+        assert c2.returncode == 0
+        s2 = _summary(out2)
+        stats = stop_with_stats(plant)
+    assert new != old
+    assert stats["sessions"] == 2
+    assert stats["commands"]["rejected_by_reason"].get("bad_session") == n, stats["commands"]
+    assert s2["sessions"][0]["commands"] > 300 and s2["plant_stops"] == []
+
+
+def test_plant_killed_and_restarted_controller_rehandshakes(tmp_path):
+    """kill -9 the plant mid-run: the controller notices within its timeout, stops commanding,
+    and re-handshakes (new session) when a plant is back on the same address."""
+    sport, dport = free_port(socket.SOCK_STREAM), free_port()
+    pargs = [*PLANT, "--port", str(sport), "--data-port", str(dport), "--key", KEY]
+    clog = tmp_path / "c.log"
+    with spawned(pargs, tmp_path / "p1.log") as p1:
+        assert p1.stdout.readline().startswith("LISTENING")
+        with spawned([*CONTROLLER, "--plant", f"127.0.0.1:{sport}", "--mode", "srt", "--scenario", "level-hold",
+                      "--key", KEY, "--command-timeout", "0.5", "--duration", "8", "--recover", "30"], clog) as c:
+            wait_for_line(clog, "C:     302", 60)
+            t_kill = time.monotonic()
+            p1.send_signal(signal.SIGKILL)
+            p1.wait(5)
+            time.sleep(1.5)
+            with spawned(pargs, tmp_path / "p2.log") as p2:
+                assert p2.stdout.readline().startswith("LISTENING")
+                out, _ = c.communicate(timeout=120)
+                stats = stop_with_stats(p2)
+    assert c.returncode == 0, out[-2000:] + clog.read_text()[-3000:]
+    s = _summary(out)
+    first, second = s["sessions"][0], s["sessions"][1]
+    ended = s["t_wall0_monotonic"] + first["ended_s"]
+    last_cmd = s["t_wall0_monotonic"] + first["last_command_s"]
+    assert ended - t_kill <= 0.5 + 0.25, (ended - t_kill, first)        # noticed within its timeout
+    assert last_cmd <= ended and last_cmd - t_kill <= 0.25               # and stopped commanding
+    assert first["session_id"] != second["session_id"]
+    assert second["commands"] > 100 and stats["commands_applied"] == second["commands"] - stats["commands"]["lost"]
+    assert s["recoveries"] == 1 and "re-handshake done" in clog.read_text()
+
+
+def _stall_watch(seconds: float, path) -> subprocess.Popen:
+    """An independent sleeper (1 ms naps) that logs every wake-up > 5 ms late: the machine's stalls."""
+    code = (f"import time,json\nend=time.monotonic()+{seconds}\nout=[]\n"
+            "while time.monotonic()<end:\n t=time.monotonic(); time.sleep(0.001); d=time.monotonic()-t\n"
+            " if d>0.006: out.append((t,t+d))\n"
+            f"open({str(path)!r},'w').write(json.dumps(out))\n")
+    return subprocess.Popen([sys.executable, "-c", code])
+
+
+def test_flood_of_malformed_and_spoofed_datagrams(tmp_path):
+    """10^4 malformed/spoofed datagrams at the plant's and the controller's data ports during an
+    SRT 100 Hz run: every one rejected and counted by reason on the side that got it, neither
+    process crashes, and no deadline miss of the legitimate stream that the machine itself
+    did not cause (misses must coincide with a stall seen by an independent sleeper)."""
+    rng = random.Random(5)
+    sport = free_port()
+    stalls = tmp_path / "stalls.json"
+    with plant_process("--key", KEY) as (plant, ports, _):
+        watch = _stall_watch(25, stalls)
+        clog = tmp_path / "c.log"
+        with spawned([*CONTROLLER, "--plant", f"127.0.0.1:{ports['session_port']}", "--mode", "srt", "--scenario",
+                      "level-hold", "--key", KEY, "--command-timeout", "0.5", "--duration", "14",
+                      "--state-port", str(sport), "--out", str(tmp_path / "run")], clog) as c:
+            wait_for_line(clog, "C:     202", 60)
+            sent = {"plant": {}, "controller": {}}
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            good_cmd = proto.encode(proto.Command(7, 1, 1, (0.0,) * 5, 1, 1, 0, 0), KEY.encode())
+            kinds = {
+                "bad_magic": lambda: rng.randbytes(rng.randrange(40, 200)),
+                "truncated": lambda: good_cmd[:rng.randrange(1, 30)],
+                "bad_tag": lambda: proto.encode(proto.Command(rng.getrandbits(63) | 1, 1, 1, (0.0,) * 5, 1, 1, 0, 0),
+                                                b"wrong key"),
+                "missing_tag": lambda: proto.encode(proto.Command(rng.getrandbits(63) | 1, 1, 1, (0.0,) * 5, 1, 1, 0, 0)),
+                "oversized": lambda: good_cmd + bytes(MAX_DATAGRAM_BYTES),  # > the 1400-byte limit
+            }
+            t_end = time.monotonic() + 8.0
+            for k in range(10_000):
+                kind = list(kinds)[k % len(kinds)]
+                side = "plant" if k % 2 == 0 else "controller"
+                port = ports["data_port"] if side == "plant" else sport
+                sock.sendto(kinds[kind](), ("127.0.0.1", port))
+                sent[side][kind] = sent[side].get(kind, 0) + 1
+                if k % 20 == 19:
+                    time.sleep(0.01)                  # ~2000 datagrams/s: bounded in count and time
+                if time.monotonic() > t_end:
+                    break
+            sock.close()
+            n_sent = sum(sum(v.values()) for v in sent.values())
+            out, _ = c.communicate(timeout=60)
+        assert c.returncode == 0, clog.read_text()[-3000:]
+        stats = stop_with_stats(plant)
+        watch.wait(30)
+    s = _summary(out)
+    assert n_sent == 10_000
+    rej_p = stats["commands"]["rejected_by_reason"]
+    rej_c = s["rejected_by_reason"]
+    assert sum(rej_p.values()) == sum(sent["plant"].values()), (rej_p, sent["plant"])
+    assert sum(rej_c.values()) == sum(sent["controller"].values()), (rej_c, sent["controller"])
+    for side, rej in (("plant", rej_p), ("controller", rej_c)):
+        assert rej.get("bad_tag", 0) >= sent[side]["bad_tag"] and rej.get("missing_tag", 0) >= sent[side]["missing_tag"], (side, rej)
+    st = json.loads(stalls.read_text())
+    misses = list(csv.DictReader(open(tmp_path / "run" / "misses.csv")))
+    unexplained = [m for m in misses if not any(a - 0.03 <= float(m["t_wall"]) <= b + 0.03 for a, b in st)]
+    assert not unexplained, (unexplained, len(st))
+    assert s["ticks"] >= 1300 and s["plant_stops"] == []
+
+
+def test_hrt_forced_deadline_miss_puts_both_sides_in_safe_state(tmp_path):
+    """HRT, a 60 ms stall injected into one controller tick: the plant goes to safe hold
+    (deadline_miss) and the controller sends STOP and stops commanding (protocol/SPEC.md 5)."""
+    with plant_process("--key", KEY) as (plant, ports, plant_log):
+        r = subprocess.run([*CONTROLLER, "--plant", f"127.0.0.1:{ports['session_port']}", "--mode", "hrt",
+                            "--scenario", "level-hold", "--key", KEY, "--duration", "10", "--stall-at", "2.0",
+                            "--stall-ms", "60"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+        time.sleep(0.3)
+        stats = stop_with_stats(plant)
+    s = _summary(r.stdout)
+    assert r.returncode == 1 and s["hrt_fault"], s
+    assert "HRT deadline miss" in s["error"]
+    assert stats["safe_holds"].get("deadline_miss", 0) >= 1 or "STOP from controller deadline_miss" in plant_log.read_text()
+    first = s["sessions"][0]
+    assert first["last_command_s"] <= first["ended_s"] and s["sim_time_s"] < 9.0

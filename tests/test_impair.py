@@ -1,0 +1,81 @@
+"""The impairment spec and the sans-I/O impairer (issue 6): parsing, errors, statistics, seeding."""
+from __future__ import annotations
+
+import pytest
+
+from impair import Impairer, ImpairSpecError, parse
+
+
+def test_parse_the_issue_example():
+    s = parse("loss=5%,delay=2ms,jitter=1ms,dup=1%,reorder=1%,corrupt=0.1%")
+    for d in (s.cmd, s.state):
+        assert (d.loss, d.delay, d.jitter, d.dup, d.reorder) == pytest.approx((0.05, 0.002, 0.001, 0.01, 0.01))
+        assert d.corrupt == pytest.approx(0.001)
+    assert s.seed == 1
+
+
+def test_directions_blackouts_units_and_seed():
+    s = parse("cmd:blackout=20s+1.5s, cmd:blackout=40+500ms, state:delay=250us, loss=0.1, seed=9")
+    assert s.cmd.blackouts == ((20.0, 1.5), (40.0, 0.5)) and s.state.blackouts == ()
+    assert s.state.delay == pytest.approx(250e-6) and s.cmd.delay == 0.0
+    assert s.cmd.loss == s.state.loss == pytest.approx(0.1) and s.seed == 9
+    assert parse("").cmd.clean
+
+
+@pytest.mark.parametrize("text, words", [
+    ("loss=5", "probability must lie"), ("loss=abc", "probability"), ("delay=2 hours", "time"),
+    ("wobble=1", "unknown key 'wobble'"), ("up:loss=1%", "direction must be cmd or state"),
+    ("blackout=20s", "START+LENGTH"), ("loss", "KEY=VALUE"), ("cmd:seed=3", "seed is global"),
+])
+def test_bad_items_name_the_item(text, words):
+    with pytest.raises(ImpairSpecError) as e:
+        parse(text)
+    assert words in str(e.value) and repr(text.split(",")[0].strip()) in str(e.value)
+
+
+def _run(spec: str, n: int = 20000, direction: str = "cmd", gap: float = 0.01):
+    imp = Impairer(parse(spec).direction(direction), parse(spec).seed, direction)
+    out = []
+    for k in range(n):
+        out += [(at, k, data) for at, data in imp.process(k * gap, bytes([k % 256]) * 40)]
+    return imp, out
+
+
+def test_rates_match_the_spec_within_sampling_error():
+    n = 20000
+    imp, out = _run("loss=5%,dup=1%,reorder=1%,corrupt=2%", n)
+    c = imp.counts
+    # binomial 4-sigma bounds: a real error in the decision logic falls outside them
+    for key, p in (("lost", 0.05), ("duplicated", 0.01 * 0.95), ("reordered", 0.01 * 0.95), ("corrupted", 0.02 * 0.95)):
+        sigma = (n * p * (1 - p)) ** 0.5
+        assert abs(c[key] - n * p) < 4 * sigma + 1, (key, c[key], n * p)
+    assert c["out"] == n - c["lost"] + c["duplicated"]
+    changed = sum(1 for _, k, d in out if d != bytes([k % 256]) * 40)
+    assert c["corrupted"] <= changed <= c["corrupted"] + c["duplicated"]   # a corrupted datagram may be duplicated
+    # reordering really reorders: a held datagram is delivered after its successor
+    delivered = [k for _, k, _ in sorted(out)]
+    inversions = sum(1 for a, b in zip(delivered, delivered[1:]) if b < a)
+    assert inversions >= 0.8 * c["reordered"]
+
+
+def test_delay_and_jitter_bounds():
+    imp, out = _run("delay=2ms,jitter=1ms", 5000)
+    lat = [at - k * 0.01 for at, k, _ in out]
+    assert min(lat) >= 0.001 - 1e-12 and max(lat) <= 0.003 + 1e-12
+    assert abs(sum(lat) / len(lat) - 0.002) < 5e-5
+
+
+def test_blackout_counts_from_the_first_datagram():
+    imp, out = _run("cmd:blackout=1s+0.5s", 300, gap=0.01)
+    times = [k * 0.01 for _, k, _ in out]
+    assert imp.counts["blackout"] == 50
+    assert not any(1.0 <= t < 1.5 - 1e-9 for t in times) and len(out) == 250
+    imp2, out2 = _run("cmd:blackout=1s+0.5s", 300, direction="state")   # the other direction is untouched
+    assert len(out2) == 300
+
+
+def test_same_seed_same_decisions_other_seed_different():
+    a = _run("loss=10%,dup=5%,seed=3", 2000)[1]
+    b = _run("loss=10%,dup=5%,seed=3", 2000)[1]
+    c = _run("loss=10%,dup=5%,seed=4", 2000)[1]
+    assert a == b and a != c
