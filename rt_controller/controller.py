@@ -293,15 +293,17 @@ class Controller:
                 rec["last_command_s"] = round(self.last_cmd_wall - self.t_wall0, 4)
 
     def _close_session(self) -> None:
+        tcp = getattr(self, "_tcp", None)
+        if tcp is None or tcp.is_closing():
+            return
         try:
             if self.session.state.value == "RUNNING":
                 self._tcp.write(self.session.send(proto.Stop("run finished")))
             if self.session.state.value not in ("CLOSED", "IDLE"):
                 self._tcp.write(self.session.send(proto.Error("operator", "run finished")))
-        except (proto.ProtocolError, AttributeError):
+        except (proto.ProtocolError, AttributeError, RuntimeError):
             pass
-        if getattr(self, "_tcp", None) is not None:
-            self._tcp.close()
+        tcp.close()
 
     async def _idle(self, seconds: float) -> None:
         """Wait without commanding, keeping the STATE stream drained (uvloop serves the socket)."""
@@ -545,7 +547,7 @@ class Controller:
         log.error("HRT deadline miss (%s): STOP sent, commanding stopped", self.hrt_fault)
         try:
             self._tcp.write(self.session.send(proto.Stop("deadline_miss")))
-        except proto.ProtocolError:
+        except (proto.ProtocolError, RuntimeError):
             pass
         self.lost = f"HRT deadline miss ({self.hrt_fault})"
         return "hrt_fault"

@@ -94,3 +94,15 @@ def free_port(kind=None) -> int:
 
 CONTROLLER = [sys.executable, "-m", "rt_controller"]
 PLANT = [sys.executable, "-m", "plant_server"]
+
+
+def wait_for_ticks(path: Path, n: int, timeout: float) -> int:
+    """Poll a controller log until its once-a-second line reports at least ``n`` ticks."""
+    import re
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        counts = [int(m) for m in re.findall(r"T: C:\s+(\d+)", path.read_text())]
+        if counts and counts[-1] >= n:
+            return counts[-1]
+        time.sleep(0.05)
+    raise AssertionError(f"fewer than {n} ticks in {path} within {timeout} s:\n{path.read_text()[-2000:]}")
