@@ -536,8 +536,10 @@ class Controller:
                 return "plant_stop"
             if self.opt.progress and time.monotonic() - last_line > 1.0:
                 last_line = time.monotonic()
-                print(f"PROGRESS {self._elapsed(st):.2f} {self.opt.duration_s:.2f} {self.stats.deadline_misses}",
-                      flush=True)
+                lv = self.stats.live
+                print(f"PROGRESS {self._elapsed(st):.2f} {self.opt.duration_s:.2f} {self.stats.deadline_misses} "
+                      f"{lv['lateness'].quantile(0.99):.0f} {lv['compute'].quantile(0.99):.0f} "
+                      f"{lv['rtt'].quantile(0.99):.0f}", flush=True)
                 log.info(self.stats.line())
         return "lost"
 

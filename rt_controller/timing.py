@@ -7,6 +7,7 @@ histograms (the hdrhistogram package, 1 µs resolution, 3 significant digits, up
 """
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +19,34 @@ FIELDS = ("lateness", "compute", "rtt", "state_age")
 
 def _hist() -> HdrHistogram:
     return HdrHistogram(1, 60_000_000, 3)
+
+
+LIVE_RATIO = 1.05          # live percentile buckets: 5% wide, 1 us .. 60 s in 366 buckets
+_LIVE_LOG = math.log(LIVE_RATIO)
+_LIVE_N = int(math.log(60e6) / _LIVE_LOG) + 2
+
+
+class LiveQuantile:
+    """O(1)-per-sample log-bucket counts for a live percentile (within 5%) on the progress line;
+    the HDR histogram stays the reference for reported figures."""
+
+    def __init__(self) -> None:
+        self.counts = [0] * _LIVE_N
+        self.n = 0
+
+    def add(self, us: float) -> None:
+        self.counts[min(_LIVE_N - 1, int(math.log(max(us, 1.0)) / _LIVE_LOG))] += 1
+        self.n += 1
+
+    def quantile(self, q: float) -> float:
+        if not self.n:
+            return 0.0
+        need, acc = q * self.n, 0
+        for i, c in enumerate(self.counts):
+            acc += c
+            if acc >= need:
+                return LIVE_RATIO ** (i + 1)
+        return LIVE_RATIO ** _LIVE_N
 
 
 @dataclass
@@ -34,12 +63,14 @@ class TickStats:
     _win_max: dict = field(default_factory=lambda: {k: 0.0 for k in FIELDS})
     _sum: dict = field(default_factory=lambda: {k: 0.0 for k in FIELDS})
     _n: dict = field(default_factory=lambda: {k: 0 for k in FIELDS})
+    live: dict = field(default_factory=lambda: {k: LiveQuantile() for k in FIELDS})
 
     def record(self, name: str, us: float) -> None:
         if us >= 0:
             self.hist[name].record_value(max(1, int(us)))
             self._sum[name] += us
             self._n[name] += 1
+            self.live[name].add(us)
             if us > self._win_max[name]:
                 self._win_max[name] = us
 

@@ -1,0 +1,197 @@
+"""crane-soak: plant and controller in SRT for seconds to hours, with same-run baselines.
+
+    crane-soak --duration S [--rate HZ] [--scenario NAME] [--impair SPEC] --out DIR
+
+Writes DIR/soak.json, DIR/report.md, DIR/soak_hist.png, DIR/hdr/ (1 µs-resolution HDR
+histograms of lateness, compute, rtt, state_age and the echo baseline, mergeable with
+hdrh tools), DIR/run/ (the controller's ticks.csv, misses.csv, summary.json) and the
+logs. Baselines, measured during the soak: cyclictest (rt-tests) at the controller's
+period on the plant's CPU, if installed; a bare UDP echo at the same rate.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import secrets
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from rt_controller.launch import ROOT, Launcher, free_udp_port
+
+from . import cyclictest
+from .report import FIELDS, load_hdr, markdown, plot, ratio, stats
+
+
+def rss_kb(pid: int) -> int | None:
+    try:
+        for line in open(f"/proc/{pid}/status"):
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="crane-soak", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=float, required=True, help="seconds (hours: 3600 x)")
+    ap.add_argument("--rate", type=float, default=100.0)
+    ap.add_argument("--scenario", default="s1-nominal")
+    ap.add_argument("--impair", metavar="SPEC", help="UDP impairment proxy spec (impair/spec.py)")
+    ap.add_argument("--command-timeout", type=float, default=0.5, help="plant safe-hold timeout (s)")
+    ap.add_argument("--out", type=Path, required=True)
+    a = ap.parse_args(argv)
+    if a.impair:
+        from impair import ImpairSpecError, parse
+        try:
+            parse(a.impair)
+        except ImpairSpecError as exc:
+            print(f"crane-soak: {exc}", file=sys.stderr)
+            return 2
+    out = a.out.resolve()
+    if out.exists():
+        shutil.rmtree(out)
+    (out / "hdr").mkdir(parents=True)
+    (out / "run").mkdir()
+    (out / "resolved.json").write_text(json.dumps(vars(a), default=str, indent=2))
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    L = Launcher(out, env)
+    key = secrets.token_hex(16)
+    pin = (os.cpu_count() or 1) >= 2
+    period_us = int(round(1e6 / a.rate))
+    extra: list[subprocess.Popen] = []
+    summary = None
+    rss = {"plant": {}, "controller": {}}
+    old_int = signal.signal(signal.SIGINT, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        ports = L.start_plant(key, ["--cpu", "1", "--rt-priority", "70"] if pin else [])
+        cmd = ["--plant", f"127.0.0.1:{ports['session_port']}", "--mode", "srt", "--rate", str(a.rate),
+               "--scenario", a.scenario, "--key", key, "--out", str(out / "run"), "--duration", str(a.duration),
+               "--command-timeout", str(a.command_timeout)]
+        if a.impair:
+            sp = free_udp_port()
+            px = L.start_proxy(a.impair, ports["data_port"], sp)
+            cmd += ["--state-port", str(sp), "--command-addr", f"127.0.0.1:{px['cmd_port']}",
+                    "--announce-state-port", str(px["state_port"])]
+        if pin:
+            cmd += ["--cpu", "0"]
+        ctrl = L.start_controller(cmd)
+        # baselines for the same span: the echo pair and cyclictest (started with the controller)
+        echo_srv = subprocess.Popen([sys.executable, "-m", "soak.udp_echo", "server"], cwd=ROOT,
+                                    stdout=subprocess.PIPE, text=True, env=env)
+        extra.append(echo_srv)
+        echo_port = int(echo_srv.stdout.readline().split()[1])
+        echo_cli = subprocess.Popen([sys.executable, "-m", "soak.udp_echo", "client", str(echo_port), "--rate",
+                                     str(a.rate), "--duration", str(a.duration), "--out",
+                                     str(out / "hdr" / "udp_echo.hdr")], cwd=ROOT, stdout=subprocess.PIPE,
+                                    text=True, env=env)
+        extra.append(echo_cli)
+        ct_log = open(out / "cyclictest.log", "w")
+        ct = cyclictest.start(a.duration, period_us, 1 if pin else None, 75, ct_log)
+        if ct is not None:
+            extra.append(ct)
+        started = time.monotonic()
+        rss_start_at = min(10.0, 0.1 * a.duration)
+        pids = L.pids()
+        (out / "pids.json").write_text(json.dumps(pids))
+        tty = sys.stderr.isatty()
+        for line in ctrl.stdout:
+            if line.startswith("PROGRESS "):
+                f = line.split()[1:]
+                t = float(f[0])
+                for n in ("plant", "controller"):
+                    v = rss_kb(pids[n])
+                    if v is not None:
+                        rss[n].setdefault("start", v) if t >= rss_start_at else None
+                        rss[n]["end"] = v
+                live = f"lateness p99 {f[3]} us  compute p99 {f[4]} us  rtt p99 {f[5]} us" if len(f) >= 6 else ""
+                msg = (f"soak {t:8.1f}/{a.duration:.0f} s  wall {time.monotonic() - started:7.1f} s  {live}  "
+                       f"misses {f[2]}")
+                print("\r" + msg if tty else msg, end="" if tty else "\n", file=sys.stderr, flush=True)
+            elif line.startswith("SUMMARY "):
+                summary = json.loads(line[len("SUMMARY "):])
+        ctrl.wait()
+        if tty:
+            print(file=sys.stderr)
+        plant_stats = L.stop("plant")
+        proxy_stats = L.stop("proxy") if a.impair else None
+        echo = None
+        try:
+            eo, _ = echo_cli.communicate(timeout=30)
+            echo = json.loads(eo.split("ECHO ", 1)[1]) if "ECHO " in eo else None
+        except subprocess.TimeoutExpired:
+            echo_cli.kill()
+        ct_stats, ct_note = None, "not installed (apt install rt-tests)"
+        if ct is not None:
+            try:
+                co, _ = ct.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                ct.send_signal(signal.SIGINT)
+                co, _ = ct.communicate(timeout=10)
+            (out / "cyclictest.txt").write_text(co)
+            ct_stats = cyclictest.parse(co)
+            ct_note = "ran" if ct_stats else f"ran, no histogram (see {out / 'cyclictest.log'})"
+    except KeyboardInterrupt:
+        print("\ncrane-soak: interrupted; stopping every process", file=sys.stderr)
+        return 130
+    except RuntimeError as exc:
+        print(f"crane-soak: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        for p in extra:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                try:
+                    p.wait(5)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+        L.cleanup()
+        signal.signal(signal.SIGINT, old_int)
+    if summary is None:
+        print(f"crane-soak: the controller ended without a summary; see {out / 'controller.log'}", file=sys.stderr)
+        return 1
+    hists = {}
+    for k in FIELDS:
+        src = out / "run" / "hdr" / f"{k}.hdr"
+        shutil.copy(src, out / "hdr" / f"{k}.hdr")
+        hists[k] = load_hdr(src)
+    timing = {k: stats(h) for k, h in hists.items()}
+    echo_h = load_hdr(out / "hdr" / "udp_echo.hdr") if (out / "hdr" / "udp_echo.hdr").exists() else None
+    baseline = {"cyclictest": ct_stats, "cyclictest_note": ct_note,
+                "udp_echo": (stats(echo_h) | {"lost": echo["lost"] if echo else None}) if echo_h else None}
+    misses = []
+    mfile = out / "run" / "misses.csv"
+    if mfile.exists():
+        import csv
+        misses = list(csv.DictReader(open(mfile)))
+    growth = {n: (v["end"] - v["start"]) if "start" in v and "end" in v else None for n, v in rss.items()}
+    soak = {
+        "scenario": a.scenario, "mode": "srt", "rate_hz": a.rate, "duration_s": a.duration,
+        "sim_time_s": summary.get("sim_time_s"), "wall_s": summary.get("wall_s"), "ticks": summary["ticks"],
+        "deadline_misses": summary["deadline_misses"], "miss_causes": summary["miss_causes"],
+        "skipped_cycles": summary["skipped_cycles"], "timing_us": timing, "datagrams": summary["datagrams"],
+        "rejected_by_reason": summary.get("rejected_by_reason"), "plant": plant_stats, "impair": a.impair,
+        "impairment": proxy_stats,
+        "baseline_us": {k: ({kk: v[kk] for kk in ("p50", "p99", "max")} | v if v else None) if k != "cyclictest_note"
+                        else v for k, v in baseline.items()},
+        "ratios": {"lateness_p99_vs_cyclictest_p99": ratio(timing["lateness"]["p99"], (ct_stats or {}).get("p99")),
+                   "rtt_p50_vs_udp_echo_p50": ratio(timing["rtt"]["p50"], (baseline["udp_echo"] or {}).get("p50")),
+                   "rtt_p99_vs_udp_echo_p99": ratio(timing["rtt"]["p99"], (baseline["udp_echo"] or {}).get("p99"))},
+        "rss_kb": rss, "rss_growth_kb": growth, "misses": misses,
+        "rmse_m": summary.get("rmse_m"), "plant_stops": summary.get("plant_stops"), "error": summary.get("error"),
+    }
+    (out / "soak.json").write_text(json.dumps(soak, indent=2))
+    png = plot(out, hists, {"udp_echo_hist": echo_h})
+    (out / "report.md").write_text(markdown(soak, png))
+    print((out / "report.md").read_text())
+    return 0 if not summary.get("error") else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

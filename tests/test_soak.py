@@ -1,0 +1,52 @@
+"""crane-soak (issue 6): a 30 s soak with its report, baselines and layout."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+from hdrh.histogram import HdrHistogram
+
+from soak import cyclictest
+from tests.processes import ROOT
+
+
+def test_30_s_soak_writes_the_report(tmp_path):
+    out = tmp_path / "soak"
+    r = subprocess.run([sys.executable, "-m", "soak", "--duration", "30", "--scenario", "level-hold", "--out", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    s = json.loads((out / "soak.json").read_text())
+    assert 2700 <= s["ticks"] <= 3100 and s["sim_time_s"] >= 29.0, s["ticks"]
+    for k in ("lateness", "compute", "rtt", "state_age"):
+        v = s["timing_us"][k]
+        assert v["count"] > 2500 and v["min"] <= v["p50"] <= v["p90"] <= v["p99"] <= v["p99.9"] <= v["max"], (k, v)
+        h = HdrHistogram.decode((out / "hdr" / f"{k}.hdr").read_bytes())     # saved, mergeable, 1 µs resolution
+        assert h.get_total_count() == v["count"] and h.get_value_at_percentile(99) == v["p99"]
+    echo = s["baseline_us"]["udp_echo"]
+    assert echo["count"] > 2500 and 0 < echo["p50"] <= echo["p99"] <= echo["max"]
+    if shutil.which("cyclictest"):
+        ct = s["baseline_us"]["cyclictest"]
+        assert ct["count"] >= 2500 and ct["p50"] <= ct["p99"] <= ct["max"], ct
+        assert s["ratios"]["lateness_p99_vs_cyclictest_p99"] is not None
+    else:
+        assert "not installed" in s["baseline_us"]["cyclictest_note"]
+    assert s["ratios"]["rtt_p50_vs_udp_echo_p50"] > 1.0           # a codec + plant step costs something
+    assert set(s["rss_growth_kb"]) == {"plant", "controller"} and all(v is not None for v in s["rss_growth_kb"].values())
+    assert s["rss_growth_kb"]["controller"] < 20_000, s["rss_kb"]     # no per-tick growth (streamed ticks.csv)
+    assert s["deadline_misses"] == len(s["misses"]) and s["datagrams"]["lost"] == 0
+    assert all(m["cause"] in ("late_wakeup", "long_compute", "stale_state") for m in s["misses"])
+    md = (out / "report.md").read_text()
+    assert "| lateness |" in md and "bare UDP echo" in md and (out / "soak_hist.png").stat().st_size > 1000
+    assert "soak " in r.stderr and "misses" in r.stderr                  # the progress line
+
+
+def test_cyclictest_histogram_parser():
+    text = "\n".join(["# /dev/cpu_dma_latency set to 0us"] + [f"{i:06d} {c:06d}" for i, c in
+                     [(0, 0), (10, 50), (11, 40), (50, 9), (99, 0)]] +
+                     ["# Total: 000000100", "# Min Latencies: 00010", "# Avg Latencies: 00013",
+                      "# Max Latencies: 00200", "# Histogram Overflows: 00001"])
+    p = cyclictest.parse(text)
+    assert p["count"] == 100 and p["p50"] == 10 and p["p90"] == 11 and p["p99"] == 50 and p["max"] == 200
+    assert p["p99.9"] == 200 and p["overflows"] == 1 and p["min"] == 10
