@@ -7,15 +7,19 @@
 The controller sends COMMANDs to the cmd leg (``crane-controller --command-addr``) and
 announces the state leg as its STATE port (``--announce-state-port``); the TCP session
 goes direct. Each leg applies its Impairment (impair/spec.py) through an Impairer, and
-forwards from its own socket. On SIGTERM/SIGINT it prints ``STATS {json}`` and exits 0.
+forwards from its own socket at the due time (one scheduler thread: delays are kept to
+~0.1 ms, where an event loop's timers would add up to 1 ms). On SIGTERM/SIGINT it prints
+``STATS {json}`` and exits 0.
 """
 from __future__ import annotations
 
 import argparse
-import asyncio
+import heapq
 import json
 import signal
+import socket
 import sys
+import threading
 import time
 
 from .impairer import Impairer
@@ -27,50 +31,87 @@ def _hostport(s: str) -> tuple[str, int]:
     return host or "127.0.0.1", int(port)
 
 
-class Leg(asyncio.DatagramProtocol):
-    """One direction: receive, impair, forward to ``dest`` at the times the Impairer says."""
+class Scheduler:
+    """Sends datagrams at their due times from one thread: a heap and a condition variable,
+    so a delay is kept to the kernel's timer precision (~0.1 ms), not an event loop's 1 ms."""
 
-    def __init__(self, name: str, impairer: Impairer, dest: tuple[str, int]) -> None:
-        self.name, self.imp, self.dest = name, impairer, dest
-        self.transport: asyncio.DatagramTransport | None = None
-        self.loop = asyncio.get_event_loop()
+    def __init__(self) -> None:
+        self._heap: list = []
+        self._n = 0
+        self._cv = threading.Condition()
+        self.stopped = False
 
-    def connection_made(self, transport) -> None:
-        self.transport = transport
+    def put(self, at: float, sock: socket.socket, payload: bytes, dest, counts) -> None:
+        with self._cv:
+            self._n += 1
+            heapq.heappush(self._heap, (at, self._n, sock, payload, dest, counts))
+            self._cv.notify()
 
-    def datagram_received(self, data: bytes, addr) -> None:
-        now = time.monotonic()
-        for at, payload in self.imp.process(now, data):
-            delay = at - now
-            if delay <= 0.0:
-                self._send(payload)
-            else:
-                self.loop.call_later(delay, self._send, payload)
+    def run(self) -> None:
+        while True:
+            with self._cv:
+                while not self.stopped and (not self._heap or self._heap[0][0] > time.monotonic()):
+                    self._cv.wait(None if not self._heap else max(0.0, self._heap[0][0] - time.monotonic()))
+                if self.stopped:
+                    return
+                _, _, sock, payload, dest, counts = heapq.heappop(self._heap)
+            try:
+                sock.sendto(payload, dest)
+            except OSError:                        # e.g. ICMP port unreachable while a peer restarts
+                counts["send_error"] += 1
 
-    def _send(self, payload: bytes) -> None:
-        try:
-            self.transport.sendto(payload, self.dest)
-        except OSError:
-            self.imp.counts["send_error"] += 1
-
-    def error_received(self, exc) -> None:          # e.g. ICMP port unreachable while a peer restarts
-        self.imp.counts["send_error"] += 1
+    def stop(self) -> None:
+        with self._cv:
+            self.stopped = True
+            self._cv.notify()
 
 
-async def serve(a) -> int:
+class Leg:
+    """One direction: receive (its own thread), impair, hand to the scheduler for ``dest``."""
+
+    def __init__(self, name: str, impairer: Impairer, host: str, port: int, dest: tuple[str, int],
+                 sched: Scheduler) -> None:
+        self.name, self.imp, self.dest, self.sched = name, impairer, dest, sched
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self.lock = threading.Lock()
+
+    def run(self) -> None:
+        while not self.sched.stopped:
+            try:
+                data = self.sock.recv(65536)
+            except socket.timeout:
+                continue
+            except OSError:
+                self.imp.counts["recv_error"] += 1
+                continue
+            now = time.monotonic()
+            with self.lock:
+                out = self.imp.process(now, data)
+            for at, payload in out:
+                self.sched.put(at, self.sock, payload, self.dest, self.imp.counts)
+
+
+def serve(a) -> int:
     spec = parse(a.spec)
-    loop = asyncio.get_running_loop()
-    legs = {}
-    for name, listen, dest in (("cmd", a.listen_cmd, a.to_plant), ("state", a.listen_state, a.to_controller)):
-        leg = Leg(name, Impairer(spec.direction(name), spec.seed, name), dest)
-        await loop.create_datagram_endpoint(lambda leg=leg: leg, local_addr=(a.host, listen))
-        legs[name] = leg
-    ports = {f"{n}_port": leg.transport.get_extra_info("sockname")[1] for n, leg in legs.items()}
-    print("LISTENING " + json.dumps(ports), flush=True)
-    stop = asyncio.Event()
+    sched = Scheduler()
+    legs = {name: Leg(name, Impairer(spec.direction(name), spec.seed, name), a.host, listen, dest, sched)
+            for name, listen, dest in (("cmd", a.listen_cmd, a.to_plant), ("state", a.listen_state, a.to_controller))}
+    threads = [threading.Thread(target=sched.run, daemon=True)] + [
+        threading.Thread(target=leg.run, daemon=True) for leg in legs.values()]
+    for t in threads:
+        t.start()
+    print("LISTENING " + json.dumps({f"{n}_port": leg.port for n, leg in legs.items()}), flush=True)
+    stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
-        loop.add_signal_handler(sig, stop.set)
-    await stop.wait()
+        signal.signal(sig, lambda *_: stop.set())
+    while not stop.wait(0.5):
+        pass
+    sched.stop()
+    for t in threads:
+        t.join(2.0)
     stats = {"spec": spec.text, "seed": spec.seed, **{n: dict(leg.imp.counts) for n, leg in legs.items()}}
     print("STATS " + json.dumps(stats), flush=True)
     if a.stats:
@@ -95,9 +136,4 @@ def main(argv: list[str] | None = None) -> int:
     except ImpairSpecError as exc:
         print(f"crane-impair: {exc}", file=sys.stderr)
         return 2
-    try:
-        import uvloop
-        uvloop.install()
-    except ImportError:
-        pass
-    return asyncio.run(serve(a))
+    return serve(a)

@@ -19,6 +19,7 @@ valid command, whose value presets the actuator lag (bumpless transfer).
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import logging
 import math
@@ -144,6 +145,10 @@ class Plant:
                               gui=self.gui)
         self._twin_key = key
         self.reset_twin()
+        # the twin's long-lived objects out of the collector's sight: a full collection of
+        # them in the middle of a state period would delay the STATE by milliseconds
+        gc.collect()
+        gc.freeze()
 
     def reset_twin(self) -> None:
         tw = self.twin

@@ -20,13 +20,12 @@ import asyncio
 import csv
 import ctypes
 import gc
-import json
 import logging
 import math
 import os
 import socket
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +36,7 @@ from protocol import CommandFlag, Mode, Role
 from .model import CraneModel
 from .params import load_controller_config
 from .stack import AntiSwayStack, Measurement
+from .phase_lock import PhaseOffset
 from .ticklog import TickLog
 from .timing import TickStats
 
@@ -479,8 +479,11 @@ class Controller:
         while (self.latest is None or self.latest.seq <= first_seq + 2) and time.monotonic() < end:
             self._drain_udp()
             await asyncio.sleep(0)
-        offset_ns = int(self.loop_cfg["phase_offset_frac"] * p_ns)
-        deadline = self.latest_recv_ns + offset_ns
+        lc = self.loop_cfg
+        phase = PhaseOffset(p_ns, lc["phase_offset_frac"], lc["phase_offset_max_frac"],
+                            int(lc["phase_margin_s"] * 1e9), lc["phase_offset_adaptive"])
+        self.phase = phase
+        deadline = self.latest_recv_ns + phase.offset_ns
         used = 0
         stale = 0
         last_line = time.monotonic()
@@ -523,7 +526,8 @@ class Controller:
                 continue
             stale = 0
             used = st.seq
-            phase_err = this_deadline - (self.latest_recv_ns + offset_ns)
+            phase.observe(self.latest_recv_ns, st.t)
+            phase_err = this_deadline - (self.latest_recv_ns + phase.offset_ns)
             deadline -= max(-500_000, min(500_000, phase_err // 10))
             if self._elapsed(st) >= self.opt.duration_s:
                 return "done"
@@ -573,7 +577,8 @@ class Controller:
                           "duplicated": rx.duplicated if rx else 0, "reordered": rx.reordered if rx else 0},
             "realtime_knobs": self.knobs, "plant_stops": self.plant_stops, "lost": self.lost,
             "sim_time_s": self.ticklog.last_t, "t_wall0_monotonic": self.t_wall0, "sessions": self.sessions, "recoveries": self.recoveries,
-            "hrt_fault": self.hrt_fault, "rejected_by_reason": dict(rx.rejected) if rx else {},
+            "hrt_fault": self.hrt_fault,
+            "phase_offset_us": round(self.phase.offset_ns / 1e3, 1) if getattr(self, "phase", None) else None, "rejected_by_reason": dict(rx.rejected) if rx else {},
         }
 
     CSV_HEADER = (["t", "payload_x", "payload_y", "payload_z", "desired_x", "desired_y", "desired_z", "l8", "l_d"]

@@ -99,6 +99,11 @@ def take_table(path: Path, tbl: dict, section: str, spec: dict[str, str]) -> dic
                 raise _err(path, where, f"expected a string, got {type(v).__name__}")
             out[key] = v
             continue
+        if kind == "bool":
+            if not isinstance(v, bool):
+                raise _err(path, where, f"expected true or false, got {v!r}")
+            out[key] = v
+            continue
         if kind == "int":
             if isinstance(v, bool) or not isinstance(v, int):
                 raise _err(path, where, f"expected an integer, got {v!r}")
@@ -204,7 +209,8 @@ CONTROLLER_SCHEMA = {
     "optimizer": {"kappa": "float", "i_max": "int", "delta_max_per_s": "vec4", "tolerance_m": "float"},
     "smc": {k: "vec7" for k in ("lambda", "k_alpha", "phi_alpha", "k_beta", "phi_beta")},
     "reference": {"omega": "float", "zeta": "float"},
-    "loop": {"spin_margin_s": "float", "phase_offset_frac": "float", "rt_priority": "int",
+    "loop": {"spin_margin_s": "float", "phase_offset_frac": "float", "phase_offset_max_frac": "float",
+             "phase_offset_adaptive": "bool", "phase_margin_s": "float", "rt_priority": "int",
              "state_timeout_periods": "int", "recover_wait_s": "float"},
     "diagnostics": {k: "float" for k in ("warn_lateness_us", "error_lateness_us", "warn_compute_us", "error_compute_us")},
 }

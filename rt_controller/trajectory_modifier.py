@@ -16,7 +16,8 @@ plumb rope from the tip (kinematics.plumb_sway_angles), which is eq. (68) with
 Self-tuning, eqs. (75)-(78), per control step of length dt (rates per second):
 ξx steps by −ρx dt when sgn(e_x) = sgn(tan Θr) and ξx > ξx,min, by +ρx dt when the signs
 differ and ξx < ξx,max (ξy alike with Φp); ξz += e_z ρz dt and ξl += e_l ρl dt while inside
-their bounds. Error signs (our reading, consistent with section 4.1's text and Table 6):
+their bounds. Bounds (reading of App. E, argued in configs/controller.toml): App. E's
+[0.5, 1.5] for x, y bounds the gain 1 + ξ, so ξx, ξy ∈ [−0.5, 0.5]. Error signs (our reading, consistent with section 4.1's text and Table 6):
 e_x, e_y = actual − desired payload position ("pulled too far along X_D" is positive);
 e_z, e_l = desired − actual tip height and cable length (a heavier crane sags, ξz grows).
 Modes: ``off`` (x_dm = x_d ..., no anti-sway), ``static`` (ξ fixed at its initial value,

@@ -6,10 +6,9 @@ import json
 import subprocess
 import sys
 
-import pytest
 import yaml
 
-from tests.processes import ROOT, free_port, spawned
+from processes import ROOT, free_port, spawned
 
 COMPOSE = ROOT / "docker-compose.yml"
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from protocol.conformance import ControllerChecker
-from processes import ROOT, plant_process
+from processes import ROOT, machine_stalls, plant_process, unexplained_misses
 from rt_controller.params import load_controller_config
 from rt_controller.smc import SlidingModeController, SmcGains
 from rt_controller.timing import TickStats
@@ -93,16 +93,18 @@ def _controller(port, *extra, timeout=120):
                           cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
 
-def test_srt_100_hz_through_the_real_plant():
-    with plant_process() as (_p, ports, _log):
+def test_srt_100_hz_through_the_real_plant(tmp_path):
+    with plant_process() as (_p, ports, _log), machine_stalls(12, tmp_path) as stalls:
         # 0.5 s plant timeout: a rare multi-100-ms stall of this shared machine must not end the run
         # (safe hold on timeout is tested in test_plant_server.py)
         r = _controller(ports["session_port"], "--mode", "srt", "--duration", "5", "--scenario", "level-hold",
-                        "--command-timeout", "0.5")
+                        "--command-timeout", "0.5", "--out", str(tmp_path / "run"))
     s = json.loads(r.stdout.splitlines()[-1][len("SUMMARY "):])
     assert s["ticks"] >= 450 and s["datagrams"]["lost"] == 0, s
     assert s["timing_us"]["state_age"]["p50"] < 5000                 # phase-locked: fresh states
-    assert s["deadline_misses"] <= 0.05 * s["ticks"], s               # misses counted (this machine has stalls)
+    # every miss is counted; those the machine's own stalls do not explain stay below 1%
+    left = unexplained_misses(tmp_path / "run" / "misses.csv", stalls())
+    assert len(left) <= 0.01 * s["ticks"], (left, s["miss_causes"])
 
 
 def test_controller_notices_a_killed_plant():

@@ -47,7 +47,10 @@ def test_modifier_off_static_and_the_papers_compensation():
 
 
 def test_selftune_steps_follow_eqs_75_to_78():
-    m = TrajectoryModifier.from_config(CFG["modifier"], "selftune")
+    # the gating, checked with App. E's literal bounds on ξx ([0.5, 1.5]); the default
+    # configuration reads them as bounds on 1 + ξ (test below)
+    m = TrajectoryModifier.from_config(dict(CFG["modifier"], xi_x_bounds=[0.5, 1.5], xi_y_bounds=[0.5, 1.5]),
+                                       "selftune")
     dt = 0.01
     # ξx = 0 < ξx,min: an error on the same side as tan Θr may not decrease it ...
     m.update(dt, 0.02, 0.0, np.array([0.05, 0.0, 0.0, 0.0]))
@@ -64,6 +67,62 @@ def test_selftune_steps_follow_eqs_75_to_78():
     # ξz, ξl: proportional to the error, ρ dt = 1e-2 per m at 100 Hz
     m.update(dt, 0.0, 0.0, np.array([0.0, 0.0, 0.02, -0.01]))
     assert m.xi[2] == pytest.approx(2e-4) and m.xi[3] == pytest.approx(-1e-4)
+
+
+def test_default_bounds_let_xi_move_both_ways_from_zero():
+    """Reading of App. E (configs/controller.toml): ξx, ξy ∈ [−0.5, 0.5], ξ(0) = 0 inside."""
+    m = TrajectoryModifier.from_config(CFG["modifier"], "selftune")
+    assert tuple(CFG["modifier"]["xi_x_bounds"]) == tuple(CFG["modifier"]["xi_y_bounds"]) == (-0.5, 0.5)
+    m.update(0.01, 0.02, -0.02, np.array([0.05, 0.05, 0.0, 0.0]))      # x: same sign, y: opposite
+    assert m.xi[0] == pytest.approx(-1e-4) and m.xi[1] == pytest.approx(1e-4)
+
+
+def test_apparent_up_reduces_to_gravity_and_tilts_with_acceleration():
+    """kinematics.apparent_up: with no acceleration the two forms of 'up' (eq. (42) and the
+    rotated world vertical) agree; a surge acceleration tilts it by atan(a/g)."""
+    from rt_controller import kinematics as kin
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        r, p, y = rng.uniform(-0.1, 0.1, 3)
+        assert kin.apparent_up(r, p, y, (0.0, 0.0, 0.0), 9.81) == pytest.approx(np.asarray(kin.gravity_up(r, p)).ravel(),
+                                                                                 abs=1e-14)
+    up = kin.apparent_up(0.0, 0.0, 0.0, (0.0, -0.3, 0.0), 9.81)       # world y = −surge: surge +0.3 m/s²
+    assert up[1] / up[2] == pytest.approx(-0.3 / 9.81) and np.linalg.norm(up) == pytest.approx(1.0)
+    # the modifier with up = gravity_up is eqs. (71)-(74) up to tan Φp (1/cos Θr − 1)
+    m = TrajectoryModifier.from_config(CFG["modifier"], "static")
+    xd = np.array([5.5, 0.2, 1.1, 4.0])
+    a, b = m.modify(xd, 0.02, 0.03), m.modify(xd, 0.02, 0.03, up=np.asarray(kin.gravity_up(0.02, 0.03)).ravel())
+    assert b[:4] == pytest.approx(a[:4], abs=4 * math.tan(0.03) * (1 / math.cos(0.02) - 1) + 1e-12)
+
+
+def _pendulum_with_damper(c: float, tau: float, seconds: float = 20.0, l: float = 4.0, dt: float = 0.01):
+    """Linear pendulum δ̈ = −(g/l) δ − ẍ_p whose pivot follows the damper offset exactly."""
+    from rt_controller.trajectory_modifier import SwayDamper
+    d = SwayDamper(c, tau, 10.0)
+    w2 = 9.81 / l
+    delta, ddelta, xp_prev, vp_prev = 0.1, 0.0, 0.0, 0.0
+    peak = []
+    for k in range(int(seconds / dt)):
+        xp = d.step(dt, (delta, 0.0))[0]
+        vp = (xp - xp_prev) / dt
+        ap = (vp - vp_prev) / dt
+        xp_prev, vp_prev = xp, vp
+        ddelta += (-w2 * delta - ap) * dt
+        delta += ddelta * dt
+        peak.append(abs(delta))
+    return np.array(peak)
+
+
+def test_sway_damper_damps_the_pendulum_and_is_off_at_zero_gain():
+    free = _pendulum_with_damper(0.0, 1.0)
+    damped = _pendulum_with_damper(1.5, 1.0)
+    assert free[-300:].max() > 0.09                     # undamped (semi-implicit Euler keeps the amplitude)
+    assert damped[-300:].max() < 0.1 * 0.1              # > 90% of the swing gone within 20 s
+    from rt_controller.trajectory_modifier import SwayDamper
+    d = SwayDamper(2.0, 1.5, 0.25)
+    for _ in range(4000):
+        o = d.step(0.01, (0.05, -1.0))
+    assert o[0] == pytest.approx(2.0 * 1.5 * 0.05, rel=1e-6) and o[1] == -0.25   # steady c·τ·δ, clipped
 
 
 def test_bad_controller_config_is_named(tmp_path):
@@ -120,3 +179,25 @@ def test_optimizer_tracks_the_nominal_trajectory_at_100_hz(crane_model, opt):
         if k > 1500:                                          # after the moves (t > 15 s)
             worst = max(worst, res.error_m)
     assert worst < 1e-3, worst
+
+
+def test_phase_offset_widens_to_the_arrival_spread_and_no_further():
+    from rt_controller.phase_lock import PhaseOffset
+    p = 10_000_000
+    rng = np.random.default_rng(1)
+    clock = 123_456_789_000                               # another host's clock: a constant offset drops out
+    tight = PhaseOffset(p, 0.2, 0.6, 800_000, adaptive=True)
+    wide = PhaseOffset(p, 0.2, 0.6, 800_000, adaptive=True)
+    fixed = PhaseOffset(p, 0.2, 0.6, 800_000, adaptive=False)
+    late = PhaseOffset(p, 0.2, 0.6, 800_000, adaptive=True)
+    for k in range(1024):
+        t = k * 0.01
+        tight.observe(clock + k * p + int(rng.normal(0, 50_000)), t)            # loopback: 50 µs spread
+        jit = int(rng.uniform(0, 3_000_000))                                    # 0-3 ms of network jitter
+        wide.observe(clock + k * p + jit, t)
+        fixed.observe(clock + k * p + jit, t)
+        late.observe(clock + k * p + (7_000_000 if k % 10 == 0 else 0), t)      # one state in ten 7 ms late
+    assert tight.offset_ns == 2_000_000                    # the minimum (phase_offset_frac)
+    assert 2_200_000 <= wide.offset_ns <= 2_450_000        # p99 - p50 of U(0, 3 ms) = 1.47 ms, + 0.8 ms margin
+    assert fixed.offset_ns == 2_000_000
+    assert late.offset_ns == 6_000_000                     # capped at phase_offset_max_frac

@@ -79,3 +79,38 @@ def test_same_seed_same_decisions_other_seed_different():
     b = _run("loss=10%,dup=5%,seed=3", 2000)[1]
     c = _run("loss=10%,dup=5%,seed=4", 2000)[1]
     assert a == b and a != c
+
+
+def test_proxy_process_keeps_the_delay(tmp_path):
+    """crane-impair on loopback: 'delay=2ms,jitter=1ms' is delivered as 1-3 ms (timer
+    precision ~0.1 ms; the 1 ms timers of an event loop would shift it by up to 1 ms)."""
+    import json
+    import socket
+    import struct
+    import subprocess
+    import sys
+    import time
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.settimeout(2.0)
+    p = subprocess.Popen([sys.executable, "-m", "impair", "--spec", "delay=2ms,jitter=1ms,seed=2",
+                          "--to-plant", f"127.0.0.1:{sink.getsockname()[1]}", "--to-controller", "127.0.0.1:9"],
+                         stdout=subprocess.PIPE, text=True)
+    try:
+        ports = json.loads(p.stdout.readline().split(" ", 1)[1])
+        src = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        lat = []
+        for k in range(300):
+            src.sendto(struct.pack("!d", time.monotonic()), ("127.0.0.1", ports["cmd_port"]))
+            sent, = struct.unpack("!d", sink.recv(64))
+            lat.append(time.monotonic() - sent)
+            time.sleep(0.003)
+    finally:
+        p.terminate()
+        out, _ = p.communicate(timeout=10)
+    lat = sorted(lat)
+    med = lat[len(lat) // 2]
+    assert 0.0017 <= med <= 0.0025, med                     # mean of U(1, 3 ms) = 2 ms (+ loopback and wake-up)
+    assert lat[3] >= 0.00095 and lat[int(0.95 * len(lat))] <= 0.0034, (lat[3], lat[int(0.95 * len(lat))])
+    stats = json.loads(out.split("STATS ", 1)[1])
+    assert stats["cmd"]["in"] == 300 and stats["cmd"]["out"] == 300

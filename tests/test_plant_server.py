@@ -11,7 +11,7 @@ import pytest
 import protocol as p
 from protocol.conformance import PlantChecker
 from client import Client
-from processes import ROOT, plant_process
+from processes import ROOT, machine_stalls, plant_process
 
 KEY = "plant-test-key"
 
@@ -44,9 +44,11 @@ def _run_until(c: Client, u, seconds: float, answer=lambda st: True):
     return last
 
 
-def test_srt_safe_hold_engages_within_the_timeout_and_releases_only_on_start(hold_u):
-    timeout = 0.03
-    with plant_process() as (_proc, ports, log):
+def test_srt_safe_hold_engages_within_the_timeout_and_releases_only_on_start(hold_u, tmp_path):
+    # 0.25 s: above this shared machine's own stalls (tens of ms, rarely 100-235 ms); those that do
+    # overlap the detection window are measured by independent sleepers and allowed for
+    timeout = 0.25
+    with plant_process() as (_proc, ports, log), machine_stalls(20, tmp_path) as stalls:
         c = Client(ports["session_port"])
         try:
             c.handshake("srt", 100.0, timeout, "level-hold")
@@ -62,7 +64,8 @@ def test_srt_safe_hold_engages_within_the_timeout_and_releases_only_on_start(hol
                     first_hold = time.monotonic() - t_stop
                     break
             assert first_hold is not None
-            assert first_hold <= timeout + 0.010 + 0.015, first_hold     # timeout + one period + slack
+            overlap = sum(max(0.0, min(b, t_stop + first_hold) - max(a, t_stop)) for a, b in stalls())
+            assert first_hold <= timeout + 0.010 + 0.015 + overlap, (first_hold, overlap)  # timeout + 1 period
             stops = [m for m in c.poll_session() if isinstance(m, p.Stop)]
             assert stops and stops[0].reason == "command_timeout"
             # commands without a new START are not applied

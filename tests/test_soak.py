@@ -9,7 +9,7 @@ import sys
 from hdrh.histogram import HdrHistogram
 
 from soak import cyclictest
-from tests.processes import ROOT
+from processes import ROOT
 
 
 def test_30_s_soak_writes_the_report(tmp_path):
