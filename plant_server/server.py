@@ -327,9 +327,15 @@ class Plant:
         nxt = time.monotonic() + period
         while True:
             # coarse sleep, then spin the last [pacing] spin_margin_s (uvloop timers have 1 ms resolution)
-            delay = nxt - time.monotonic() - self.twin.cfg["pacing"]["spin_margin_s"]
-            if delay > 0:
-                await asyncio.sleep(delay)
+            # (always one pass through the event loop per period, so that commands and the
+            # session channel are served even at 1 kHz), then a kernel sleep to [pacing]
+            # fine_spin_s before it (~0.1 ms precision, CPU free), then spin
+            pc = self.twin.cfg["pacing"]
+            delay = nxt - time.monotonic() - pc["spin_margin_s"]
+            await asyncio.sleep(max(0.0, delay))
+            fine = nxt - time.monotonic() - min(pc["fine_spin_s"], 0.5 * period)
+            if fine > 0:
+                time.sleep(fine)
             while time.monotonic() < nxt:
                 pass
             now = time.monotonic()

@@ -337,6 +337,7 @@ class Controller:
         """START, then the loop until the run is done or the plant is lost/stopped."""
         self.stack.started = False                      # the stack restarts from the measured configuration
         self._stops_seen = len(self.plant_stops)
+        self._running_seen, self._start_wall = False, time.monotonic()
         self._tcp.write(self.session.send(proto.Start()))
         self.sessions[-1]["starts"] += 1
         if self.opt.mode == "nrt":
@@ -345,6 +346,20 @@ class Controller:
 
     def _plant_stopped(self) -> bool:
         return len(self.plant_stops) > self._stops_seen
+
+    def _not_running(self, st: proto.State) -> bool:
+        """A plant that streams but never reports RUNNING after our START (it did not serve the
+        session channel): counted as lost after ``[loop] start_timeout_s``, never silently run against."""
+        if st.flags & proto.StateFlag.RUNNING:
+            self._running_seen = True
+            return False
+        if getattr(self, "_running_seen", False) or self._plant_stopped():
+            return False
+        if time.monotonic() - self._start_wall > self.loop_cfg["start_timeout_s"]:
+            self.lost = f"plant not RUNNING {self.loop_cfg['start_timeout_s']} s after START"
+            log.error("%s: stop commanding", self.lost)
+            return True
+        return False
 
     async def _warm_up(self, period: float, steps: int = 200) -> None:
         """Run a throwaway stack on the plant's READY-state stream before START, so that first
@@ -397,13 +412,21 @@ class Controller:
                            st.imu.rpy_rate[1], st.imu.rpy[2], (st.imu.acc[1], -st.imu.acc[0], st.imu.acc[2]))
 
     def _tick(self, st: proto.State, dt: float, now_ns: int, late_us: float, deadline_ns: int | None) -> None:
-        """One stack step on state ``st`` and one COMMAND; timing recorded."""
+        """One stack step on state ``st`` and one COMMAND; timing recorded.
+
+        The stack steps by the plant time since the previous state used (``dt`` is the
+        nominal period, used for the first state and as the lower bound): after a skipped or
+        stale tick its filters and rate limits advance by the time that really passed."""
         t0 = time.monotonic_ns()
         if self.t_sim0 is None:
             self.t_sim0 = st.t
+        prev = getattr(self, "_t_prev", None)
+        # whole periods (the reference filter caches its matrices per step length)
+        step_dt = dt if prev is None or not self.stack.started else dt * min(20, max(1, round((st.t - prev) / dt)))
+        self._t_prev = st.t
         meas = self._measure(st)
         try:
-            out = self.stack.step(meas, dt)
+            out = self.stack.step(meas, step_dt)
             u = out.efforts
             ok = bool(np.all(np.isfinite(u)))
         except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
@@ -452,6 +475,8 @@ class Controller:
             if self.latest is not None and self.latest.seq > used:
                 st = self.latest
                 used = st.seq
+                if self._not_running(st):
+                    return "lost"
                 if self._elapsed(st) >= self.opt.duration_s:
                     return "done"
                 now = time.monotonic_ns()
@@ -470,6 +495,7 @@ class Controller:
     async def _run_fixed_rate(self, period: float) -> None:
         p_ns = int(period * 1e9)
         margin = self.loop_cfg["spin_margin_s"]
+        fine_spin = min(self.loop_cfg["fine_spin_s"], 0.5 * period)
         # phase-lock to the plant's paced stream. The plant answers START with one STATE at once
         # (off the pacer's phase), so align coarsely on the third STATE after START, then keep
         # each tick phase_offset after its state's arrival with a slow loop (10% of the error per
@@ -492,9 +518,13 @@ class Controller:
                 return "plant_stop"
             wait = (deadline - time.monotonic_ns()) / 1e9 - margin
             if wait > 0:
-                await asyncio.sleep(wait)
+                await asyncio.sleep(wait)                     # coarse: the event loop (1 ms timers)
             else:
                 await asyncio.sleep(0)                        # serve the session channel every tick
+            self._drain_udp()
+            fine = (deadline - time.monotonic_ns()) / 1e9 - fine_spin
+            if fine > 0:
+                time.sleep(fine)                              # fine: the kernel's timer (~0.1 ms), CPU free
             while True:                                       # spin to the deadline, draining UDP
                 self._drain_udp()
                 now = time.monotonic_ns()
@@ -526,6 +556,8 @@ class Controller:
                 continue
             stale = 0
             used = st.seq
+            if self._not_running(st):
+                return "lost"
             phase.observe(self.latest_recv_ns, st.t)
             phase_err = this_deadline - (self.latest_recv_ns + phase.offset_ns)
             deadline -= max(-500_000, min(500_000, phase_err // 10))

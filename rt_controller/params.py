@@ -209,9 +209,9 @@ CONTROLLER_SCHEMA = {
     "optimizer": {"kappa": "float", "i_max": "int", "delta_max_per_s": "vec4", "tolerance_m": "float"},
     "smc": {k: "vec7" for k in ("lambda", "k_alpha", "phi_alpha", "k_beta", "phi_beta")},
     "reference": {"omega": "float", "zeta": "float"},
-    "loop": {"spin_margin_s": "float", "phase_offset_frac": "float", "phase_offset_max_frac": "float",
+    "loop": {"spin_margin_s": "float", "fine_spin_s": "float", "phase_offset_frac": "float", "phase_offset_max_frac": "float",
              "phase_offset_adaptive": "bool", "phase_margin_s": "float", "rt_priority": "int",
-             "state_timeout_periods": "int", "recover_wait_s": "float"},
+             "state_timeout_periods": "int", "recover_wait_s": "float", "start_timeout_s": "float"},
     "diagnostics": {k: "float" for k in ("warn_lateness_us", "error_lateness_us", "warn_compute_us", "error_compute_us")},
 }
 

@@ -63,12 +63,16 @@ class ReferenceFilter:
         self._dt = None
 
     def _matrices(self, dt: float) -> None:
-        A = np.array([[0.0, 1.0], [-self.w**2, -2 * self.z * self.w]])
-        B = np.array([0.0, self.w**2])
-        big = np.zeros((3, 3))
-        big[:2, :2], big[:2, 2] = A * dt, B * dt
-        E = expm(big)
-        self._Phi, self._Gam, self._dt = E[:2, :2], E[:2, 2], dt
+        cache = self.__dict__.setdefault("_cache", {})
+        if dt not in cache:                      # one expm per distinct step length (whole periods)
+            A = np.array([[0.0, 1.0], [-self.w**2, -2 * self.z * self.w]])
+            B = np.array([0.0, self.w**2])
+            big = np.zeros((3, 3))
+            big[:2, :2], big[:2, 2] = A * dt, B * dt
+            E = expm(big)
+            cache[dt] = (E[:2, :2], E[:2, 2])
+        self._Phi, self._Gam = cache[dt]
+        self._dt = dt
 
     def step(self, r: np.ndarray, dt: float):
         if dt != self._dt:

@@ -110,8 +110,9 @@ def test_srt_100_hz_through_the_real_plant(tmp_path):
 def test_controller_notices_a_killed_plant():
     with plant_process() as (proc, ports, _log):
         ctrl = subprocess.Popen([sys.executable, "-m", "rt_controller", "--plant", f"127.0.0.1:{ports['session_port']}",
-                                 "--mode", "srt", "--duration", "60", "--scenario", "level-hold"], cwd=ROOT,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                 "--mode", "srt", "--duration", "60", "--scenario", "level-hold",
+                                 "--command-timeout", "0.5"],   # not 3 periods: this machine stalls for tens of ms
+                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             time.sleep(4.0)
             proc.kill()
@@ -122,7 +123,7 @@ def test_controller_notices_a_killed_plant():
             if ctrl.poll() is None:
                 ctrl.kill()
     s = json.loads(out.splitlines()[-1][len("SUMMARY "):])
-    assert s["lost"] in ("state stream lost", "plant closed the session"), s
+    assert s["lost"] in ("state stream lost", "plant closed the session"), (s.get("error"), s["sessions"])
     assert waited < 5.0 and ctrl.returncode == 1 and s["sim_time_s"] < 10   # a lost plant is a failed run
 
 
