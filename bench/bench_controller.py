@@ -6,7 +6,9 @@ cyclictest's, measured in the same run on the same machine.
 1. stack compute: the anti-sway stack (trajectory, modifier, optimizer, SMC with the compiled
    model) on states of a simulated sea-state-6 run, p50/p99/max;
 2. wake-up lateness at the given rate of the controller's own sleep-then-spin scheme
-   (asyncio/uvloop sleep to 1.5 ms before the deadline, then spin), SCHED_FIFO if granted;
+   (event-loop sleep to [loop] spin_margin_s before the deadline, kernel sleep to fine_spin_s,
+   then spin), SCHED_FIFO if granted; also the kernel sleep's own overshoot (cyclictest's
+   measure) and the CPU time held spinning per tick;
 3. baseline: ``cyclictest -m -p 80 -i <period> -l <ticks> -q -h 20000`` if installed (rt-tests,
    Debian); its p50/p99/max from the histogram. Target: our p99 <= 2x cyclictest's p99.
 """
@@ -55,20 +57,34 @@ def stack_compute(n: int) -> list[float]:
     return out[50:]
 
 
-async def lateness(rate: float, n: int, margin: float = 0.0015) -> list[float]:
+async def lateness(rate: float, n: int) -> tuple[list[float], list[float], list[float]]:
+    """The controller's wake-up scheme (rt_controller/controller.py, [loop] in controller.toml):
+    event-loop sleep to spin_margin_s before the deadline, kernel sleep to fine_spin_s before
+    it, then spin. Returns (lateness after the spin, kernel-sleep overshoot, spin time) in µs."""
+    from rt_controller.params import load_controller_config
+    lc = load_controller_config()["loop"]
+    margin = lc["spin_margin_s"]
     p = int(1e9 / rate)
+    fine_spin = min(lc["fine_spin_s"], 0.5 * p / 1e9)
     dl = time.monotonic_ns() + p
-    out = []
+    out, over, spin = [], [], []
     for _ in range(n):
         wait = (dl - time.monotonic_ns()) / 1e9 - margin
         await asyncio.sleep(wait if wait > 0 else 0)
+        target = dl - int(fine_spin * 1e9)
+        fine = (target - time.monotonic_ns()) / 1e9
+        if fine > 0:
+            time.sleep(fine)
+        t_spin = time.monotonic_ns()
+        over.append(max(0.0, (t_spin - target) / 1e3))
         while (now := time.monotonic_ns()) < dl:
             pass
+        spin.append(max(0.0, (now - t_spin) / 1e3))
         out.append((now - dl) / 1e3)
         if now - dl > p:                 # overrun: skip the missed cycles, as the controller does
             dl += ((now - dl) // p) * p
         dl += p
-    return out
+    return out, over, spin
 
 
 def cyclictest(rate: float, n: int) -> dict | None:
@@ -120,7 +136,10 @@ def main() -> None:
     except ImportError:
         pass
     print(f"wake-up lateness at {a.rate:.0f} Hz ({fifo}), us:")
-    res["lateness"] = pct(asyncio.run(lateness(a.rate, a.ticks)), "uvloop sleep + spin (ours)")
+    lat, over, spin = asyncio.run(lateness(a.rate, a.ticks))
+    res["lateness"] = pct(lat, "after the spin (ours)")
+    res["kernel_sleep_overshoot"] = pct(over, "kernel-sleep wake-up (ours)")
+    res["spin"] = pct(spin, "spin per tick (CPU held)")
     res["cyclictest"] = cyclictest(a.rate, a.ticks)
     if res["cyclictest"]:
         ratio = res["lateness"]["p99"] / max(res["cyclictest"]["p99"], 1)
