@@ -159,6 +159,10 @@ class Controller:
         self.hrt_fault: str | None = None
         self.last_cmd_wall = 0.0
         self.t_wall0 = time.monotonic()
+        self._t_prev: float | None = None     # plant time of the previous state the stack stepped on
+        self._running_seen = False            # a STATE with RUNNING since our last START
+        self._start_wall = 0.0
+        self.phase: PhaseOffset | None = None
 
     # ---------------------------------------------------------------- I/O callbacks
     def on_datagram(self, data: bytes) -> None:
@@ -353,7 +357,7 @@ class Controller:
         if st.flags & proto.StateFlag.RUNNING:
             self._running_seen = True
             return False
-        if getattr(self, "_running_seen", False) or self._plant_stopped():
+        if self._running_seen or self._plant_stopped():
             return False
         if time.monotonic() - self._start_wall > self.loop_cfg["start_timeout_s"]:
             self.lost = f"plant not RUNNING {self.loop_cfg['start_timeout_s']} s after START"
@@ -420,7 +424,7 @@ class Controller:
         t0 = time.monotonic_ns()
         if self.t_sim0 is None:
             self.t_sim0 = st.t
-        prev = getattr(self, "_t_prev", None)
+        prev = self._t_prev
         # whole periods (the reference filter caches its matrices per step length)
         step_dt = dt if prev is None or not self.stack.started else dt * min(20, max(1, round((st.t - prev) / dt)))
         self._t_prev = st.t
@@ -610,7 +614,7 @@ class Controller:
             "realtime_knobs": self.knobs, "plant_stops": self.plant_stops, "lost": self.lost,
             "sim_time_s": self.ticklog.last_t, "t_wall0_monotonic": self.t_wall0, "sessions": self.sessions, "recoveries": self.recoveries,
             "hrt_fault": self.hrt_fault,
-            "phase_offset_us": round(self.phase.offset_ns / 1e3, 1) if getattr(self, "phase", None) else None, "rejected_by_reason": dict(rx.rejected) if rx else {},
+            "phase_offset_us": round(self.phase.offset_ns / 1e3, 1) if self.phase else None, "rejected_by_reason": dict(rx.rejected) if rx else {},
         }
 
     CSV_HEADER = (["t", "payload_x", "payload_y", "payload_z", "desired_x", "desired_y", "desired_z", "l8", "l_d"]

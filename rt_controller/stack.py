@@ -61,10 +61,11 @@ class ReferenceFilter:
         self.v = np.zeros_like(self.x)
         self.r_prev = self.x.copy()
         self._dt = None
+        self._cache: dict[float, tuple] = {}     # step length -> (Φ, Γ): one expm per distinct dt
 
     def _matrices(self, dt: float) -> None:
-        cache = self.__dict__.setdefault("_cache", {})
-        if dt not in cache:                      # one expm per distinct step length (whole periods)
+        cache = self._cache
+        if dt not in cache:
             A = np.array([[0.0, 1.0], [-self.w**2, -2 * self.z * self.w]])
             B = np.array([0.0, self.w**2])
             big = np.zeros((3, 3))
