@@ -161,6 +161,7 @@ class Controller:
         self.t_wall0 = time.monotonic()
         self._t_prev: float | None = None     # plant time of the previous state the stack stepped on
         self._running_seen = False            # a STATE with RUNNING since our last START
+        self._nonfinite_run = 0               # consecutive non-finite stack results
         self._start_wall = 0.0
         self.phase: PhaseOffset | None = None
 
@@ -339,7 +340,8 @@ class Controller:
 
     async def _start_and_run(self, period: float) -> str:
         """START, then the loop until the run is done or the plant is lost/stopped."""
-        self.stack.started = False                      # the stack restarts from the measured configuration
+        self.stack.started = False                      # the stack restarts from the measured configuration,
+        self.stack.resuming = self.sessions[-1]["starts"] > 0   # continuing its trajectory after a safe hold
         self._stops_seen = len(self.plant_stops)
         self._running_seen, self._start_wall = False, time.monotonic()
         self._tcp.write(self.session.send(proto.Start()))
@@ -439,9 +441,21 @@ class Controller:
         flags = 0
         if not ok:
             self.stats.nonfinite += 1
+            self._nonfinite_run += 1
             log.error("ALARM non-finite command at t=%.3f suppressed; holding the last command", st.t)
             u = self.last_cmd_u if self.last_cmd_u is not None else np.zeros(5)
             flags |= CommandFlag.HOLD
+            if self._nonfinite_run >= self.loop_cfg["nonfinite_stop_ticks"]:
+                # holding a command (possibly saturated) for ever is not safe: STOP, plant to safe hold
+                self.lost = f"{self._nonfinite_run} non-finite results in a row at t={st.t:.3f} s: STOP sent"
+                log.error("ALARM %s", self.lost)
+                try:
+                    self._tcp.write(self.session.send(proto.Stop("fault: non-finite control output")))
+                except (proto.ProtocolError, RuntimeError):
+                    pass
+                return
+        else:
+            self._nonfinite_run = 0
         uc = np.clip(u, self.lim_lo, self.lim_hi)
         if np.any(uc != u):
             self.stats.clamped += 1

@@ -103,6 +103,8 @@ class AntiSwayStack:
         self.optimizer = TrajectoryOptimizer(model, cfg["optimizer"], model.p.strokes)
         self.smc = SlidingModeController(model, SmcGains.from_config(cfg["smc"], model.p.act_b))
         self.started = False
+        self.resuming = False          # the next start continues the trajectory (after a safe hold)
+        self.t0: float | None = None
 
     def reset(self, m: Measurement) -> None:
         """Start the trajectory at the measured configuration (tip, cable length)."""
@@ -116,9 +118,23 @@ class AntiSwayStack:
         self.damper.reset()
         self.started = True
 
+    def resume(self, m: Measurement) -> None:
+        """Continue after a safe hold: the trajectory keeps its start time and anchor (a restart
+        from the held pose would add the whole motion again, possibly beyond the strokes); the
+        setpoints restart at the measured configuration, the damper at rest, ξ kept."""
+        q = np.asarray(m.q, dtype=float)
+        self.x_prev = q[:4].copy()
+        q_d0 = np.concatenate([q[:5], [math.pi / 2, 0.0]])
+        self.ref = ReferenceFilter(self.cfg["reference"]["omega"], self.cfg["reference"]["zeta"], q_d0)
+        self.damper.reset()
+        self.started = True
+
     def step(self, m: Measurement, dt: float) -> StackOutput:
         if not self.started:
-            self.reset(m)
+            if getattr(self, "t0", None) is not None and self.resuming:
+                self.resume(m)
+            else:
+                self.reset(m)
         model = self.model
         q = np.asarray(m.q, dtype=float)
         pos, _ = self.trajectory.at(m.t - self.t0)
