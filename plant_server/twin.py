@@ -34,7 +34,7 @@ from .ship_motion import BlockSampler, LevelDeck, ShipMotion, ShipSample
 
 PLANT_SCHEMA = {
     "physics": {"rate_hz": "float", "solver_iterations": "int", "erp": "float", "constraint_max_force": "float",
-                "stop_margin_m": "float"},
+                "stop_margin_m": "float", "stop_force_n": "float"},
     "rope": {"stiffness_n_per_m": "float", "damping_ratio": "float", "relinearise_hz": "float", "belt_hz": "float"},
     "servo": {"position_gain": "float", "velocity_gain": "float", "max_force": "float"},
     "pacing": {"spin_margin_s": "float", "fine_spin_s": "float"},
@@ -154,6 +154,11 @@ class CraneTwin:
         for i in range(-1, pb.getNumJoints(self.body, physicsClientId=c)):
             pb.changeDynamics(self.body, i, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
                               physicsClientId=c)
+        # pybullet reads the URDF's joint limits but not their force (bullet3#2944): without
+        # jointLimitForce a sustained saturated push ran d2 to -3.9 m. Hard stops, stroke +- margin.
+        for name, (lo, hi) in stops.items():
+            pb.changeDynamics(self.body, self.j[name], jointLowerLimit=lo, jointUpperLimit=hi, physicsClientId=c)
+            pb.changeDynamics(self.body, self.j[name], jointLimitForce=ph["stop_force_n"], physicsClientId=c)
         every = list(self.j.values())
         # pybullet enables velocity motors on every joint by default: switch them off
         pb.setJointMotorControlArray(self.body, every, pb.VELOCITY_CONTROL, forces=[0.0] * len(every),

@@ -270,3 +270,29 @@ def test_payload_force_pulse_and_mass_scaling(model):
         assert heavy.act.b == pytest.approx(np.array(model.p.act_b) / 0.8)
     finally:
         heavy.close()
+
+
+@pytest.mark.parametrize("push", [+1.0, -1.0])
+def test_cylinder_end_stops_hold_against_saturated_forces(model, push):
+    """A sustained saturated push on every cylinder and the extension (the plant's actuator
+    limits, 600/200/100 kN) for 3 s: each stroke stays within its hard stop (stroke ±
+    [physics] stop_margin_m) + 5 mm. Found by a run whose held command drove d3 to 600 m."""
+    tw = CraneTwin(ideal_actuators=True)
+    try:
+        q0 = model.initial_q()
+        u0 = model.holding_efforts(q0)
+        tw.reset(q0, efforts=u0)
+        sat = np.array(tw.act.saturation)
+        u = u0.copy()
+        u[1:4] = push * sat[1:4]
+        for k in range(3000):
+            if k % 10 == 0:
+                tw.command(u)
+            tw.step()
+        q = tw.state().q
+        mgn = tw.cfg["physics"]["stop_margin_m"]
+        for i, name in ((1, "d1"), (2, "d2"), (3, "d3")):
+            lo, hi = tw.crane["strokes"][name]
+            assert lo - mgn - 0.005 <= q[i] <= hi + mgn + 0.005, (name, q[i], (lo, hi))
+    finally:
+        tw.close()
