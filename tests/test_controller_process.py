@@ -182,8 +182,8 @@ def _nrt_rmse(tmp_path, modifier: str, scenario: str = "s1-nominal", config: Pat
 def test_anti_sway_on_scenario_1(tmp_path):
     """Issue 5 acceptance, s1-nominal (full sea state 6), NRT (deterministic lockstep):
     self-tuning cuts the x/y-average payload RMSE by >= 60% against no modifier (measured
-    76.5%, paper 73%), static by >= 50% (measured 76.3%), and self-tuning tracks z and the
-    cable length within 5 cm (measured 2.0 cm, 0.45 cm). Configuration: configs/controller.toml
+    76.0%, paper 73%), static by >= 50% (measured 76.2%), and self-tuning tracks z and the
+    cable length within 5 cm (measured 1.9 cm, 0.49 cm). Configuration: configs/controller.toml
     (apparent plumb, sway damper, xi_x,y in [-0.5, 0.5])."""
     off, static, tuned = (_nrt_rmse(tmp_path, m) for m in ("off", "static", "selftune"))
     xy = lambda r: (r["x"] + r["y"]) / 2
