@@ -23,6 +23,18 @@ def free_udp_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
+def impair_spec_error(spec: str | None) -> str | None:
+    """None if ``--impair SPEC`` is absent or valid, else the parser's message (names the item)."""
+    if not spec:
+        return None
+    from impair import ImpairSpecError, parse
+    try:
+        parse(spec)
+    except ImpairSpecError as exc:
+        return str(exc)
+    return None
+
+
 class Launcher:
     def __init__(self, out: Path, env: dict) -> None:
         self.out, self.env = out, env

@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from .launch import Launcher, free_udp_port
+from .launch import Launcher, free_udp_port, impair_spec_error
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
@@ -105,13 +105,9 @@ def main(argv: list[str] | None = None) -> int:
     if not scen.exists():
         print(f"crane-run: no scenario {a.scenario!r} ({scen} not found)", file=sys.stderr)
         return 2
-    if a.impair:
-        from impair import ImpairSpecError, parse
-        try:
-            parse(a.impair)
-        except ImpairSpecError as exc:
-            print(f"crane-run: {exc}", file=sys.stderr)
-            return 2
+    if (err := impair_spec_error(a.impair)) is not None:
+        print(f"crane-run: {err}", file=sys.stderr)
+        return 2
     ctrl_cfg = (a.controller_config or CONFIGS / "controller.toml").resolve()
     if not ctrl_cfg.exists():
         print(f"crane-run: no controller configuration {ctrl_cfg}", file=sys.stderr)

@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from rt_controller.launch import ROOT, Launcher, free_udp_port
+from rt_controller.launch import ROOT, Launcher, free_udp_port, impair_spec_error
 
 from . import cyclictest
 from .report import FIELDS, load_hdr, markdown, plot, ratio, stats
@@ -47,13 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--command-timeout", type=float, default=0.5, help="plant safe-hold timeout (s)")
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args(argv)
-    if a.impair:
-        from impair import ImpairSpecError, parse
-        try:
-            parse(a.impair)
-        except ImpairSpecError as exc:
-            print(f"crane-soak: {exc}", file=sys.stderr)
-            return 2
+    if (err := impair_spec_error(a.impair)) is not None:
+        print(f"crane-soak: {err}", file=sys.stderr)
+        return 2
     out = a.out.resolve()
     if out.exists():
         shutil.rmtree(out)
