@@ -70,6 +70,20 @@ class Launcher:
     def start_controller(self, args: list[str]) -> subprocess.Popen:
         return self._start("controller", [sys.executable, "-m", "rt_controller", *args])
 
+    def start_run(self, key: str, controller_args: list[str], pin: bool, impair: str | None) -> subprocess.Popen:
+        """Plant (CPU 1, SCHED_FIFO 70 if ``pin``), the impairment proxy if ``impair``, then the
+        controller (CPU 0) on ``controller_args`` plus the plant address, key and proxy ports."""
+        ports = self.start_plant(key, ["--cpu", "1", "--rt-priority", "70"] if pin else [])
+        cmd = ["--plant", f"127.0.0.1:{ports['session_port']}", "--key", key, *controller_args]
+        if impair:
+            state_port = free_udp_port()
+            px = self.start_proxy(impair, ports["data_port"], state_port)
+            cmd += ["--state-port", str(state_port), "--command-addr", f"127.0.0.1:{px['cmd_port']}",
+                    "--announce-state-port", str(px["state_port"])]
+        if pin:
+            cmd += ["--cpu", "0"]
+        return self.start_controller(cmd)
+
     def pids(self) -> dict:
         return {n: p.pid for n, p in self.procs.items()}
 

@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from .launch import Launcher, free_udp_port, impair_spec_error
+from .launch import Launcher, impair_spec_error
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
@@ -125,16 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         pin = (os.cpu_count() or 1) >= 2 and a.mode != "nrt"
         # plant on CPU 1 (SCHED_FIFO 70), controller on CPU 0 (SCHED_FIFO 80): no migrations
-        ports = L.start_plant(key, ["--cpu", "1", "--rt-priority", "70"] if pin else [])
-        cmd = ["--plant", f"127.0.0.1:{ports['session_port']}", "--mode", a.mode,
-               "--rate", str(a.rate), "--scenario", a.scenario, "--key", key, "--out", str(out)]
-        if a.impair:
-            state_port = free_udp_port()
-            px = L.start_proxy(a.impair, ports["data_port"], state_port)
-            cmd += ["--state-port", str(state_port), "--command-addr", f"127.0.0.1:{px['cmd_port']}",
-                    "--announce-state-port", str(px["state_port"])]
-        if pin:
-            cmd += ["--cpu", "0"]
+        cmd = ["--mode", a.mode, "--rate", str(a.rate), "--scenario", a.scenario, "--out", str(out)]
         timeout = a.command_timeout or {"hrt": 3.0 / a.rate, "srt": 0.5, "nrt": 1.0}[a.mode]
         cmd += ["--command-timeout", str(timeout), "--config", str(ctrl_cfg)]
         if a.modifier:
@@ -143,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
             cmd += ["--duration", str(a.duration)]
         if a.recover:
             cmd += ["--recover", str(a.recover)]
-        ctrl = L.start_controller(cmd)
+        ctrl = L.start_run(key, cmd, pin, a.impair)
         (out / "pids.json").write_text(json.dumps(L.pids()))
         started = time.monotonic()
         tty = sys.stderr.isatty()

@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from rt_controller.launch import ROOT, Launcher, free_udp_port, impair_spec_error
+from rt_controller.launch import ROOT, Launcher, impair_spec_error
 
 from . import cyclictest
 from .report import FIELDS, load_hdr, markdown, plot, ratio, stats
@@ -66,18 +66,9 @@ def main(argv: list[str] | None = None) -> int:
     rss = {"plant": {}, "controller": {}}
     old_int = signal.signal(signal.SIGINT, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
-        ports = L.start_plant(key, ["--cpu", "1", "--rt-priority", "70"] if pin else [])
-        cmd = ["--plant", f"127.0.0.1:{ports['session_port']}", "--mode", "srt", "--rate", str(a.rate),
-               "--scenario", a.scenario, "--key", key, "--out", str(out / "run"), "--duration", str(a.duration),
-               "--command-timeout", str(a.command_timeout)]
-        if a.impair:
-            sp = free_udp_port()
-            px = L.start_proxy(a.impair, ports["data_port"], sp)
-            cmd += ["--state-port", str(sp), "--command-addr", f"127.0.0.1:{px['cmd_port']}",
-                    "--announce-state-port", str(px["state_port"])]
-        if pin:
-            cmd += ["--cpu", "0"]
-        ctrl = L.start_controller(cmd)
+        ctrl = L.start_run(key, ["--mode", "srt", "--rate", str(a.rate), "--scenario", a.scenario,
+                                 "--out", str(out / "run"), "--duration", str(a.duration),
+                                 "--command-timeout", str(a.command_timeout)], pin, a.impair)
         # baselines for the same span: the echo pair and cyclictest (started with the controller)
         echo_srv = subprocess.Popen([sys.executable, "-m", "soak.udp_echo", "server"], cwd=ROOT,
                                     stdout=subprocess.PIPE, text=True, env=env)

@@ -13,6 +13,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def end_process(proc: subprocess.Popen) -> None:
+    """End a child we started: SIGTERM, then SIGKILL after 10 s."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
 @contextmanager
 def plant_process(*extra: str, key: str | None = None, timeout: float = 30.0):
     """Run ``python -m plant_server --port 0 --data-port 0``; yield (proc, ports, stderr path)."""
@@ -36,13 +47,7 @@ def plant_process(*extra: str, key: str | None = None, timeout: float = 30.0):
             raise RuntimeError(f"plant did not start: {Path(err.name).read_text()[-2000:]}")
         yield proc, ports, Path(err.name)
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+        end_process(proc)
         err.close()
 
 
@@ -54,13 +59,7 @@ def spawned(args: list[str], log: Path, stdout=subprocess.PIPE):
     try:
         yield proc
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+        end_process(proc)
         f.close()
 
 
