@@ -6,8 +6,9 @@ the same thread, between socket events, so pybullet is only ever touched from on
 
 Modes (SPEC.md section 5):
   NRT  the twin steps one state period when the COMMAND answering the current STATE
-       arrives; unanswered, the STATE is re-sent (same t, new seq) up to ``NRT_RESENDS``
-       times, one per command timeout, then the plant goes to safe hold;
+       arrives; unanswered, the STATE is re-sent (same t, new seq) every
+       ``command_timeout / NRT_ATTEMPTS``, and after the command timeout the plant goes to
+       safe hold;
   SRT  the twin runs on the wall clock, applies the newest valid command, counts periods
        with no fresh command (LATE_COMMAND), and goes to safe hold after the timeout;
   HRT  as SRT, but a period without a fresh command is a fault: safe hold at once.
@@ -34,6 +35,7 @@ import numpy as np
 import protocol as proto
 from protocol import Mode, Role, SessionState, StateFlag
 from protocol.datachannel import StreamStats
+from protocol.limits import NRT_ATTEMPTS
 
 from .config import CONFIGS, PlantConfigError, check_table, read_toml
 from .ship_motion import load_ship_motion
@@ -41,7 +43,6 @@ from .twin import CraneTwin, PayloadPulse, Perturbation
 
 log = logging.getLogger("crane-plant")
 MODEL = proto.MODELS["kbc7"]
-NRT_RESENDS = 3
 SCENARIO_PLANT = {"ship": "str", "ship_seed": "int", "mass_scale": "float", "time_constant_scale": "float",
                   "pulse_force_deck": ("vec", 3), "pulse_start_s": "float", "pulse_duration_s": "float"}
 
@@ -365,10 +366,11 @@ class Plant:
                 self.last_cmd_wall = now
                 self.send_state(new_step=True)            # READY: keep the controller informed
             return
-        if now - self.last_cmd_wall > self.timeout * (self.nrt_resends + 1):
-            if self.nrt_resends >= NRT_RESENDS:
-                self.safe_hold("command_timeout")
-                return
+        waited = now - self.last_cmd_wall
+        if waited > self.timeout:
+            self.safe_hold("command_timeout")
+            return
+        if waited > self.timeout * (self.nrt_resends + 1) / NRT_ATTEMPTS:
             self.nrt_resends += 1
             self.send_state(new_step=False)               # same t, new seq: a lost datagram cannot stall
 

@@ -233,7 +233,10 @@ class PlantChecker:
             stepped = self._states(rx, lambda s: s.t > st.t, self.quiet)
             r.check("nrt_waits_for_command", stepped is None,
                     "" if stepped is None else f"plant stepped to t={stepped.t} unanswered")
-            cur = st
+            # ... and re-sends the unanswered state (same t, new seq) every timeout / 8 (SPEC.md section 5)
+            resent = self._states(rx, lambda s: s.t == st.t and s.seq > st.seq, 5.0 / 8 + self.timeout)
+            r.check("nrt_resends_unanswered_state", resent is not None, "" if resent is None else f"seq {resent.seq}")
+            cur = st                                      # answering the first send must still be accepted
             good = command(cur)
             send(good)
             nxt = self._states(rx, lambda s: s.t > cur.t, self.timeout)
@@ -384,6 +387,13 @@ class ControllerChecker:
         r.check("command_finite", all(math.isfinite(x) for x in cmd.u))
         r.check("command_within_limits", all(lo <= x <= hi for x, lo, hi in zip(cmd.u, self.u_min, self.u_max)),
                 f"u={tuple(round(x) for x in cmd.u)}")
+        if cfg.mode == "nrt":     # a re-sent state (same t, new seq) gets the same command (SPEC.md section 5)
+            seq += 1
+            again = st._replace(seq=seq, send_time_ns=time.monotonic_ns())
+            send_state(again)
+            rep = self._commands(rx, lambda cm: cm.echo_seq == seq, self.timeout)
+            r.check("nrt_resend_answered_unchanged", rep is not None and rep.u == cmd.u,
+                    "no answer" if rep is None else f"u {cmd.u} then {rep.u}"[:120])
         bad_key = b"not-the-key" if self.key else b"unexpected-key"
         seq += 10
         negatives = [

@@ -38,3 +38,9 @@ least half the hash length); enough against forgery for a control link."""
 
 MAX_RATE_HZ = 10000.0
 """Highest rate a peer may announce; the controller is built for 1 kHz."""
+
+NRT_ATTEMPTS = 8
+"""NRT: sends of one STATE (the first and its re-sends, one every command_timeout_s / 8)
+before the command timeout puts the plant in safe hold. With 5% loss each way an exchange
+fails with p ~ 0.1, so a step is lost to safe hold with p ~ 1e-8 (~3e-5 per 100 s run at
+100 Hz); 4 sends gave ~27% per 30 s run."""

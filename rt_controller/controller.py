@@ -486,6 +486,18 @@ class Controller:
                           *(out.xi if out is not None else [math.nan] * 4), late_us, compute_us,
                           (now_ns - st.send_time_ns) / 1e3, st.cmd_rtt_ns / 1e3, st.flags))
 
+    def _replay(self, st: proto.State) -> None:
+        """Answer an NRT re-send (same t, new seq: our COMMAND or its STATE was lost) with the
+        command already computed for that t, without stepping the stack: a lossy link then
+        costs wall time only, and the run stays bit-identical to a clean one."""
+        cmd = proto.Command(self.rx.session_id, self.seq.next(), time.monotonic_ns(),
+                            tuple(float(x) for x in self.last_cmd_u), st.seq, st.send_time_ns, self.latest_recv_ns, 0)
+        self._udp.sendto(proto.encode(cmd, self.opt.key), self._plant_data)
+        self.stats.commands_sent += 1
+        self.stats.replayed += 1
+        self.sessions[-1]["commands"] += 1
+        self.last_cmd_wall = time.monotonic()
+
     async def _run_nrt(self, period: float) -> None:
         used = 0
         last_progress = 0.0
@@ -497,6 +509,9 @@ class Controller:
                     return "lost"
                 if self._elapsed(st) >= self.opt.duration_s:
                     return "done"
+                if self.stack.started and st.t == self._t_prev and self.last_cmd_u is not None:
+                    self._replay(st)          # a re-send of a state already answered (SPEC.md section 5)
+                    continue
                 now = time.monotonic_ns()
                 self._tick(st, period, now, 0.0, None)
                 self.stats.ticks += 1
@@ -618,7 +633,8 @@ class Controller:
         return {
             "mode": self.opt.mode, "rate_hz": self.opt.rate_hz, "ticks": self.stats.ticks,
             "deadline_misses": self.stats.deadline_misses, "miss_causes": dict(self.stats.miss_causes),
-            "skipped_cycles": self.stats.skipped_cycles, "nonfinite_suppressed": self.stats.nonfinite,
+            "skipped_cycles": self.stats.skipped_cycles, "replayed_commands": self.stats.replayed,
+            "nonfinite_suppressed": self.stats.nonfinite,
             "clamped_commands": self.stats.clamped, "wall_s": wall_s,
             "diagnostics": {f"{n}_{logging.getLevelName(lv).lower()}": c for (n, lv), c in self.diag_counts.items()},
             "timing_us": {k: self.stats.pct(k) for k in ("lateness", "compute", "rtt", "state_age")},

@@ -56,6 +56,7 @@ class TickStats:
     deadline_misses: int = 0
     miss_causes: Counter = field(default_factory=Counter)
     skipped_cycles: int = 0
+    replayed: int = 0              # NRT: re-sent states answered with the command already computed
     nonfinite: int = 0
     clamped: int = 0
     commands_sent: int = 0

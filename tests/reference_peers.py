@@ -1,7 +1,8 @@
 """Minimal protocol peers for testing the conformance kit itself (not the product).
 
 ToyPlant: an NRT-only plant whose joints integrate the commanded efforts as
-accelerations (q'' = u / 1000). ToyController: a PD controller on q. Each can be
+accelerations (q'' = u / 1000), re-sending an unanswered STATE every timeout / 8.
+ToyController: a PD controller on q (stateless, so a re-sent state gets the same answer). Each can be
 broken on purpose (``faults``) so tests show that the kit fails a faulty peer.
 Threads with blocking sockets; everything binds to 127.0.0.1 and stops on ``close()``.
 """
@@ -79,6 +80,8 @@ class ToyPlant:
         dest = None
         last: p.State | None = None
         running_since = 0  # STATE seq at START: older echoes are ignored
+        pending: set[int] = set()   # seqs of the current step's STATE and its NRT re-sends
+        timeout, last_wall = 1.0, time.monotonic()
         sock.settimeout(0.005)
         self.udp.settimeout(0.005)
 
@@ -89,6 +92,12 @@ class ToyPlant:
                            (q[0], 0.0, 0.0), (q[0], 0.0, 0.0), cmd_seq, cmd_rtt, flags)
             self.udp.sendto(p.encode(last, self.key), dest)
             return last
+
+        def step_state(flags: int) -> None:
+            nonlocal last_wall
+            pending.clear()
+            pending.add(send_state(flags).seq)
+            last_wall = time.monotonic()
 
         cmd_seq, cmd_rtt = 0, 0
         while not self._stop.is_set():
@@ -106,17 +115,20 @@ class ToyPlant:
                         sock.sendall(sess.send(p.Accept(sid, "HELLO", self.udp.getsockname()[1], 100.0, 1000.0,
                                                         tuple(-u for u in U_MAX), U_MAX)))
                     elif isinstance(msg, p.Configure):
-                        dest = (peer_host, msg.state_port)
+                        dest, timeout = (peer_host, msg.state_port), msg.command_timeout_s
                         sock.sendall(sess.send(p.Accept(sid, "CONFIGURE", self.udp.getsockname()[1], 100.0, 1000.0,
                                                         tuple(-u for u in U_MAX), U_MAX)))
                     elif isinstance(msg, p.Start):
                         running_since = seq.value + 1
-                        send_state(int(p.StateFlag.RUNNING))
+                        step_state(int(p.StateFlag.RUNNING))
             except socket.timeout:
                 pass
             except p.ProtocolError as exc:
                 sock.sendall(p.encode(p.Error(exc.reason.value, exc.detail), self.key))
                 return
+            if (sess.state is p.SessionState.RUNNING and last is not None and "no_resend" not in self.faults
+                    and time.monotonic() - last_wall > timeout / 8 * len(pending)):
+                pending.add(send_state(int(p.StateFlag.RUNNING)).seq)     # NRT re-send: same t, new seq
             try:
                 data, _ = self.udp.recvfrom(65536)
             except (socket.timeout, OSError):
@@ -127,14 +139,14 @@ class ToyPlant:
                 cmd = rx.receive(data)
             if cmd is None or sess.state is not p.SessionState.RUNNING or last is None:
                 continue
-            if cmd.echo_seq != last.seq or cmd.echo_seq < running_since:
+            if cmd.echo_seq not in pending or cmd.echo_seq < running_since:
                 continue
             cmd_seq, cmd_rtt = cmd.seq, time.monotonic_ns() - cmd.echo_time_ns
             for i in range(5):
                 qd[i] += cmd.u[i] / 1000.0 * dt
                 q[i] += qd[i] * dt
             t += dt
-            send_state(int(p.StateFlag.RUNNING))
+            step_state(int(p.StateFlag.RUNNING))
 
 
 class ToyController:
@@ -178,6 +190,7 @@ class ToyController:
         rx = None
         seq = p.SequenceCounter()
         acc = None
+        answered = 0
         while not self._stop.is_set():
             try:
                 data = sock.recv(65536)
@@ -188,7 +201,7 @@ class ToyController:
                     if isinstance(msg, p.Accept) and msg.answers == "HELLO":
                         acc = msg
                         rx = p.DataReceiver(p.State, MODEL, msg.session_id, self.key)
-                        sock.sendall(sess.send(p.Configure("srt", udp.getsockname()[1], 100.0, 0.1)))
+                        sock.sendall(sess.send(p.Configure("nrt", udp.getsockname()[1], 100.0, 1.0)))
                     elif isinstance(msg, p.Accept):
                         sock.sendall(sess.send(p.Start()))
             except socket.timeout:
@@ -207,7 +220,10 @@ class ToyController:
             if st is None:
                 continue
             target = (0.0, 0.5, 0.5, 0.0, 25.2)
+            answered += 1
             u = [-(st.q[i] - target[i]) * 1e4 - st.qd[i] * 1e3 for i in range(5)]
+            if "restep_on_resend" in self.faults:      # a stateful controller that steps on every STATE
+                u[0] += 10.0 * answered
             u = [min(max(x, lo), hi) for x, lo, hi in zip(u, acc.u_min, acc.u_max)]
             if "unclamped" in self.faults:
                 u[1] = 1e9

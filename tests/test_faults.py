@@ -16,6 +16,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 import protocol as proto
 from protocol import StateFlag
@@ -43,6 +44,30 @@ def _run(tmp_path, name, *args, timeout=300):
 def _commands(out) -> np.ndarray:
     rows = list(csv.DictReader(open(out / "ticks.csv")))
     return np.array([[float(r[f"u_{n}"]) for n in proto.ACTUATORS] for r in rows]), rows
+
+
+def test_impaired_link_nrt_tracks_as_the_clean_run(tmp_path, crane_model):
+    """Issue 6's impaired link (5% loss, 2 ms +- 1 ms delay, 1% duplication and reordering, both
+    directions), NRT s1-nominal for 30 s: payload RMSE within 2x the clean run's; in fact equal,
+    because lockstep with re-sends (SPEC.md section 5: every timeout / 8, answered with the same
+    command) turns every loss into wall time. No safe hold, every command finite and in limits."""
+    base = ["--scenario", "s1-nominal", "--mode", "nrt", "--duration", "30", "--command-timeout", "0.2"]
+    r0, clean, _ = _run(tmp_path, "clean", *base)
+    assert r0.returncode == 0, r0.stdout + r0.stderr
+    r1, imp, out = _run(tmp_path, "impaired", *base, "--impair", "loss=5%,delay=2ms,jitter=1ms,dup=1%,reorder=1%,seed=11")
+    assert r1.returncode == 0, r1.stdout + r1.stderr
+    for k in "xyzl":
+        assert imp["rmse_m"][k] <= 2.0 * clean["rmse_m"][k], (k, clean["rmse_m"], imp["rmse_m"])
+        assert imp["rmse_m"][k] == pytest.approx(clean["rmse_m"][k], rel=1e-9, abs=1e-12), k   # deterministic
+    assert imp["ticks"] == clean["ticks"] and imp["plant_stops"] == [] and imp["sessions"][-1]["starts"] == 1
+    px = imp["impairment"]
+    assert px["cmd"]["lost"] > 50 and px["state"]["lost"] > 50, px        # ~5% of ~3000 each way
+    assert imp["replayed_commands"] >= px["cmd"]["lost"] // 2, (imp["replayed_commands"], px)
+    assert imp["plant"]["safe_holds"] == {}, imp["plant"]
+    u, _ = _commands(out)
+    lim = np.array(crane_model.p.act_saturation)
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= lim + 1e-6)
+    assert imp["nonfinite_suppressed"] == 0
 
 
 def test_impaired_link_still_tracks(tmp_path, crane_model):

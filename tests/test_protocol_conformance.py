@@ -23,12 +23,13 @@ def test_kit_passes_conforming_plant(key):
     assert rep.passed, rep.table()
     names = {n for n, _, _ in rep.rows}
     assert {"hello_bad_version_rejected", "rejects_bad_length", "rejects_non_finite", "rejects_stale_seq",
-            "rejects_bad_tag", "rejects_other_session", "nrt_waits_for_command"} <= names
+            "rejects_bad_tag", "rejects_other_session", "nrt_waits_for_command", "nrt_resends_unanswered_state"} <= names
 
 
 @pytest.mark.parametrize("fault,failing", [
     ("accept_any_version", "hello_bad_version_rejected"),
     ("skip_checks", "rejects_"),  # an unvalidating plant breaks on the first bad command
+    ("no_resend", "nrt_resends_unanswered_state"),
 ])
 def test_kit_fails_faulty_plant(fault, failing):
     plant = ToyPlant(None, frozenset({fault}))
@@ -56,7 +57,8 @@ def test_kit_passes_conforming_controller(key):
 
 
 @pytest.mark.parametrize("fault,failing", [("skip_checks", "ignores_non_finite"),
-                                           ("unclamped", "command_within_limits")])
+                                           ("unclamped", "command_within_limits"),
+                                           ("restep_on_resend", "nrt_resend_answered_unchanged")])
 def test_kit_fails_faulty_controller(fault, failing):
     rep = _run_controller_check(None, frozenset({fault}))
     assert (failing, False) in {(n, ok) for n, ok, _ in rep.rows}, rep.table()
