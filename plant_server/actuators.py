@@ -38,6 +38,12 @@ class Actuators:
     def reset(self, efforts=None) -> None:
         self.lag_state = np.zeros_like(self.b) if efforts is None else np.asarray(efforts, dtype=float).copy()
 
+    def preset_output(self, efforts) -> None:
+        """Set the lag state so that the applied efforts equal ``efforts`` (inverse deadzone,
+        within saturation): a bumpless take-over of a load the brakes were carrying."""
+        f = np.clip(np.asarray(efforts, dtype=float), -self.saturation, self.saturation)
+        self.lag_state = np.where(f > 0, f + self.deadzone, np.where(f < 0, f - self.deadzone, 0.0))
+
     def step(self, u, h: float) -> np.ndarray:
         """Advance the lag by h seconds with input u held; return the applied efforts."""
         if h != getattr(self, "_h", None):

@@ -15,7 +15,7 @@ Modes (SPEC.md section 5):
 Safe hold: actuated joints braked, zero effort, STATE still streamed with SAFE_HOLD, STOP
 sent on the session channel (reason ``command_timeout`` / ``deadline_miss``); commands
 are applied again only after a new START. Brakes also hold from START until the first
-valid command, whose value presets the actuator lag (bumpless transfer).
+valid command; on release the actuators take over the load the brakes carried (bumpless).
 """
 from __future__ import annotations
 
@@ -271,8 +271,11 @@ class Plant:
         self.last_cmd, self.last_cmd_wall, self.fresh = cmd, now_ns / 1e9, True
         self.stats.commands_applied += 1
         if self.braked:
+            # bumpless: the actuators take over the load the brakes carried (not the first command:
+            # a sliding mode controller's output chatters between its limits, and presetting to a
+            # saturated first command dropped the boom after a safe hold)
+            self.twin.act.preset_output(self.twin.brake_efforts())
             self.twin.set_hold(False)
-            self.twin.act.reset(cmd.u)            # bumpless: hydraulic pressure was holding the load
             self.braked = False
         self.twin.command(cmd.u)
         if self.mode is Mode.NRT:

@@ -202,6 +202,7 @@ class CraneTwin:
         self._rope_lin = None
         self.rope_tension = 0.0
         self.f_applied = np.zeros(5)
+        self._rope_terms = np.zeros(5)   # rope and belt loads on the actuated joints, last step
 
     # ------------------------------------------------------------ geometry helpers
     @staticmethod
@@ -313,6 +314,15 @@ class CraneTwin:
             pb.setJointMotorControlArray(self.body, idx, pb.VELOCITY_CONTROL, forces=[0.0] * 5, physicsClientId=c)
         self.hold = on
 
+    def brake_efforts(self) -> np.ndarray:
+        """Actuator efforts [τa, Fb, Fc, Fd, τw] (N, N m) equivalent to what the brakes carried in
+        the last step (their motor forces less the rope's and belts' share): what the actuators
+        must take over when the brakes release, i.e. the bumpless preset of the actuator lag."""
+        idx = [self.j[n] for n in FORCE_JOINTS]
+        m = np.array([s[3] for s in pb.getJointStates(self.body, idx, physicsClientId=self.client)])
+        m[0] = -m[0] / self.N
+        return m - self._rope_terms
+
     def step(self) -> None:
         c, body = self.client, self.body
         sv = self.cfg["servo"]
@@ -347,6 +357,7 @@ class CraneTwin:
             f = self.act.step(self.u_cmd, self.dt)
         self.f_applied = f
         winch_belt = -sum(n * b for (_, n, _k, _c), b in zip(self.spin, belt))
+        self._rope_terms = np.array([0.0, 0.0, 0.0, -T * Fd, T * rw + winch_belt])
         forces = [-self.N * f[0], f[1], f[2], f[3] - T * Fd, f[4] + T * rw + winch_belt, -T, -T * Ft, *belt]
         if self.hold:
             # brakes (position motors set in set_hold) hold the five actuated joints

@@ -208,7 +208,7 @@ CONTROLLER_SCHEMA = {
                  "damping_per_s": "float", "damping_leak_s": "float", "damping_limit_m": "float"},
     "optimizer": {"kappa": "float", "i_max": "int", "delta_max_per_s": "vec4", "tolerance_m": "float"},
     "smc": {k: "vec7" for k in ("lambda", "k_alpha", "phi_alpha", "k_beta", "phi_beta")},
-    "reference": {"omega": "float", "zeta": "float"},
+    "reference": {"omega": "float", "zeta": "float", "resume_blend_s": "float"},
     "loop": {"spin_margin_s": "float", "fine_spin_s": "float", "phase_offset_frac": "float", "phase_offset_max_frac": "float",
              "phase_offset_adaptive": "bool", "phase_margin_s": "float", "rt_priority": "int",
              "state_timeout_periods": "int", "recover_wait_s": "float", "start_timeout_s": "float",

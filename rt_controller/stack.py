@@ -59,7 +59,7 @@ class ReferenceFilter:
         self.w, self.z = omega, zeta
         self.x = np.array(x0, dtype=float)
         self.v = np.zeros_like(self.x)
-        self.r_prev = self.x.copy()
+        self.r_prev: np.ndarray | None = None    # set by the first input: no jerk impulse at a (re)start
         self._dt = None
         self._cache: dict[float, tuple] = {}     # step length -> (Φ, Γ): one expm per distinct dt
 
@@ -83,7 +83,7 @@ class ReferenceFilter:
         v = P[1, 0] * self.x + P[1, 1] * self.v + G[1] * r
         self.x, self.v = x, v
         acc = self.w**2 * (r - x) - 2 * self.z * self.w * v
-        rd = (r - self.r_prev) / dt
+        rd = np.zeros_like(self.x) if self.r_prev is None else (r - self.r_prev) / dt
         self.r_prev = np.array(r, dtype=float)
         jerk = self.w**2 * (rd - v) - 2 * self.z * self.w * acc
         return x.copy(), v.copy(), acc, jerk
@@ -105,6 +105,7 @@ class AntiSwayStack:
         self.started = False
         self.resuming = False          # the next start continues the trajectory (after a safe hold)
         self.t0: float | None = None
+        self.blend: tuple | None = None  # (start time, held pose - planned pose) after a resume
 
     def reset(self, m: Measurement) -> None:
         """Start the trajectory at the measured configuration (tip, cable length)."""
@@ -116,18 +117,29 @@ class AntiSwayStack:
         self.ref = ReferenceFilter(self.cfg["reference"]["omega"], self.cfg["reference"]["zeta"], q_d0)
         self.modifier.xi = np.array(self.cfg["modifier"]["xi_initial"], dtype=float)
         self.damper.reset()
+        self.blend = None
         self.started = True
 
     def resume(self, m: Measurement) -> None:
         """Continue after a safe hold: the trajectory keeps its start time and anchor (a restart
-        from the held pose would add the whole motion again, possibly beyond the strokes); the
-        setpoints restart at the measured configuration, the damper at rest, ξ kept."""
+        from the held pose would add the whole motion again, possibly beyond the strokes), but the
+        desired tip and cable length start at the held pose and rejoin the planned path over
+        ``[reference] resume_blend_s`` (the crane may have moved far during the hold: a step in
+        the winch setpoint saturated every actuator, and the plant presets its actuators to that
+        first command). Setpoints restart at the measured configuration, the damper at rest, ξ kept."""
         q = np.asarray(m.q, dtype=float)
         self.x_prev = q[:4].copy()
         q_d0 = np.concatenate([q[:5], [math.pi / 2, 0.0]])
         self.ref = ReferenceFilter(self.cfg["reference"]["omega"], self.cfg["reference"]["zeta"], q_d0)
         self.damper.reset()
+        tip, _, l8 = self.model.dyn.kin7(q, m.roll, m.pitch)
+        self.blend = (m.t, np.concatenate([tip, [l8]]) - self._planned(m.t))
         self.started = True
+
+    def _planned(self, t: float) -> np.ndarray:
+        """Desired tip x, y, z and cable length (deck frame) of the trajectory, eqs. (97)-(99)."""
+        pos, _ = self.trajectory.at(t - self.t0)
+        return np.concatenate([self.tip0 + pos[:3], [self.l8_0 + pos[3]]])
 
     def step(self, m: Measurement, dt: float) -> StackOutput:
         if not self.started:
@@ -137,8 +149,11 @@ class AntiSwayStack:
                 self.reset(m)
         model = self.model
         q = np.asarray(m.q, dtype=float)
-        pos, _ = self.trajectory.at(m.t - self.t0)
-        x_d = np.concatenate([self.tip0 + pos[:3], [self.l8_0 + pos[3]]])
+        x_d = self._planned(m.t)
+        if self.blend is not None:                     # rejoining the path after a safe hold
+            s = (m.t - self.blend[0]) / self.cfg["reference"]["resume_blend_s"]
+            if s < 30.0:
+                x_d = x_d + (1.0 + s) * math.exp(-s) * self.blend[1]
         # errors for self-tuning (signs in trajectory_modifier's docstring)
         tip, payload, l8 = model.dyn.kin7(q, m.roll, m.pitch)
         e = np.array([payload[0] - x_d[0], payload[1] - x_d[1], x_d[2] - tip[2], x_d[3] - l8])

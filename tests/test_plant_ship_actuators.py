@@ -106,3 +106,12 @@ def test_deadzone_and_saturation():
     a.reset([50.0, -99.0, 250.0, -1e6, 1e6])
     assert a.output() == pytest.approx([0.0, 0.0, 150.0, -100e3, 50e3])
     assert a.saturated()
+
+
+def test_preset_output_gives_exactly_those_efforts_through_the_deadzone():
+    """The bumpless preset: after preset_output(f) the applied efforts are f (the deadzone
+    inverted, zero kept at zero), clipped to saturation."""
+    a = Actuators(np.array([5.0] * 5), np.array([100.0] * 5), np.array([5e4, 6e5, 2e5, 1e5, 5e4]))
+    f = np.array([-1234.0, 4.1e5, 0.0, -2e4, 9e4])
+    a.preset_output(f)
+    assert np.allclose(a.output(), [-1234.0, 4.1e5, 0.0, -2e4, 5e4])

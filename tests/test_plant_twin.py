@@ -296,3 +296,24 @@ def test_cylinder_end_stops_hold_against_saturated_forces(model, push):
             assert lo - mgn - 0.005 <= q[i] <= hi + mgn + 0.005, (name, q[i], (lo, hi))
     finally:
         tw.close()
+
+
+def test_brakes_carry_the_models_holding_efforts(model):
+    """Safe hold: what the brakes carry (their motor forces less the rope's and belts' share,
+    CraneTwin.brake_efforts) equals the model's static holding efforts within 1% of each
+    actuator's saturation, at random poses. It is what the actuators take over on release."""
+    tw = CraneTwin()
+    sat = np.array(model.p.act_saturation)
+    try:
+        for _ in range(4):
+            q = random_q(model)
+            q[5], q[6] = math.pi / 2, 0.0                   # payload at rest (a swinging one loads the brakes)
+            tw.reset(q, np.zeros(7), efforts=model.holding_efforts(q))
+            tw.set_hold(True)
+            for _ in range(300):
+                tw.step()
+            s = tw.state()
+            assert np.all(np.abs(tw.brake_efforts() - model.holding_efforts(s.q)) <= 0.01 * sat), \
+                (tw.brake_efforts(), model.holding_efforts(s.q))
+    finally:
+        tw.close()
