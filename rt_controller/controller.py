@@ -528,6 +528,7 @@ class Controller:
     async def _run_fixed_rate(self, period: float) -> None:
         p_ns = int(period * 1e9)
         margin = self.loop_cfg["spin_margin_s"]
+        grace_ns = int(self.loop_cfg["late_state_grace_frac"] * p_ns)
         fine_spin = min(self.loop_cfg["fine_spin_s"], 0.5 * period)
         # phase-lock to the plant's paced stream. The plant answers START with one STATE at once
         # (off the pacer's phase), so align coarsely on the third STATE after START, then keep
@@ -575,6 +576,15 @@ class Controller:
             deadline += p_ns
             self.stats.ticks += 1
             st = self.latest
+            if st is not None and st.seq <= used and grace_ns:
+                # no fresh STATE yet: wait up to the grace for a late one (a plant hiccup of a few
+                # ms); its command still reaches the plant before its next period
+                end = this_deadline + grace_ns
+                while self.latest.seq <= used and time.monotonic_ns() < end:
+                    self._drain_udp()
+                if self.latest.seq > used:
+                    st, now = self.latest, time.monotonic_ns()     # its age is taken from now on
+                    self.stats.late_states += 1
             if st is None or st.seq <= used:
                 stale += 1
                 if self.latest is not None:
@@ -591,9 +601,10 @@ class Controller:
             used = st.seq
             if self._not_running(st):
                 return "lost"
-            phase.observe(self.latest_recv_ns, st.t)
-            phase_err = this_deadline - (self.latest_recv_ns + phase.offset_ns)
-            deadline -= max(-500_000, min(500_000, phase_err // 10))
+            if self.latest_recv_ns <= this_deadline:          # a late state says nothing about the phase
+                phase.observe(self.latest_recv_ns, st.t)
+                phase_err = this_deadline - (self.latest_recv_ns + phase.offset_ns)
+                deadline -= max(-500_000, min(500_000, phase_err // 10))
             if self._elapsed(st) >= self.opt.duration_s:
                 return "done"
             self._tick(st, period, now, late_us, this_deadline)
@@ -634,6 +645,7 @@ class Controller:
             "mode": self.opt.mode, "rate_hz": self.opt.rate_hz, "ticks": self.stats.ticks,
             "deadline_misses": self.stats.deadline_misses, "miss_causes": dict(self.stats.miss_causes),
             "skipped_cycles": self.stats.skipped_cycles, "replayed_commands": self.stats.replayed,
+            "late_states": self.stats.late_states,
             "nonfinite_suppressed": self.stats.nonfinite,
             "clamped_commands": self.stats.clamped, "wall_s": wall_s,
             "diagnostics": {f"{n}_{logging.getLevelName(lv).lower()}": c for (n, lv), c in self.diag_counts.items()},

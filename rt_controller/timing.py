@@ -57,6 +57,7 @@ class TickStats:
     miss_causes: Counter = field(default_factory=Counter)
     skipped_cycles: int = 0
     replayed: int = 0              # NRT: re-sent states answered with the command already computed
+    late_states: int = 0           # ticks run on a STATE that arrived after the tick's deadline, within the grace
     nonfinite: int = 0
     clamped: int = 0
     commands_sent: int = 0

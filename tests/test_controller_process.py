@@ -107,6 +107,30 @@ def test_srt_100_hz_through_the_real_plant(tmp_path):
     assert len(left) <= 0.01 * s["ticks"], (left, s["miss_causes"])
 
 
+def test_late_states_within_the_grace_are_used_not_counted_stale(tmp_path):
+    """STATEs delayed 0-6 ms (proxy: state delay 3 ms, jitter 3 ms): with the default
+    [loop] late_state_grace_frac = 0.4 the loop waits for a late STATE and ticks on it; with
+    grace 0 the same link makes stale ticks. The rescued ticks are counted (late_states)."""
+    def run(name, cfg):
+        out = tmp_path / name
+        r = subprocess.run([sys.executable, "-m", "rt_controller.run", "--scenario", "level-hold", "--mode", "srt",
+                            "--duration", "6", "--impair", "state:delay=3ms,jitter=3ms,seed=3", "--no-plots",
+                            "--controller-config", str(cfg), "--out", str(out)], cwd=ROOT, capture_output=True,
+                           text=True, timeout=180)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        return json.loads((out / "summary.json").read_text())
+    default = ROOT / "configs" / "controller.toml"
+    text = default.read_text()
+    assert "late_state_grace_frac = 0.4" in text
+    nograce = tmp_path / "nograce.toml"
+    nograce.write_text(text.replace("late_state_grace_frac = 0.4", "late_state_grace_frac = 0.0"))
+    with_grace, without = run("grace", default), run("nograce", nograce)
+    stale = lambda s: s["miss_causes"].get("stale_state", 0)            # noqa: E731
+    assert without["late_states"] == 0 and stale(without) >= 0.05 * without["ticks"], without["miss_causes"]
+    assert with_grace["late_states"] >= 0.1 * with_grace["ticks"], with_grace["late_states"]
+    assert stale(with_grace) <= 0.3 * stale(without), (with_grace["miss_causes"], without["miss_causes"])
+
+
 def test_controller_notices_a_killed_plant():
     with plant_process() as (proc, ports, _log):
         ctrl = subprocess.Popen([sys.executable, "-m", "rt_controller", "--plant", f"127.0.0.1:{ports['session_port']}",
