@@ -6,7 +6,9 @@ Writes DIR/soak.json, DIR/report.md, DIR/soak_hist.png, DIR/hdr/ (1 µs-resoluti
 histograms of lateness, compute, rtt, state_age and the echo baseline, mergeable with
 hdrh tools), DIR/run/ (the controller's ticks.csv, misses.csv, summary.json) and the
 logs. Baselines, measured during the soak: cyclictest (rt-tests) at the controller's
-period on the plant's CPU, if installed; a bare UDP echo at the same rate.
+period on the plant's CPU, if installed; a bare UDP echo at the same rate. A stall probe
+(soak/stalls.py: one 1 ms sleeper per CPU) logs the machine's own stalls, and every
+deadline miss is marked as explained by one (within 30 ms) or not.
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ from rt_controller.launch import ROOT, Launcher, impair_spec_error
 
 from . import cyclictest
 from .report import FIELDS, load_hdr, markdown, plot, ratio, stats
+from .stalls import StallProbe, explained
 
 
 def rss_kb(pid: int) -> int | None:
@@ -45,6 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="s1-nominal")
     ap.add_argument("--impair", metavar="SPEC", help="UDP impairment proxy spec (impair/spec.py)")
     ap.add_argument("--command-timeout", type=float, default=0.5, help="plant safe-hold timeout (s)")
+    ap.add_argument("--stall-threshold", type=float, default=0.004,
+                    help="stall probe: a 1 ms nap overrunning by more than this (s) is a machine stall")
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args(argv)
     if (err := impair_spec_error(a.impair)) is not None:
@@ -62,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     pin = (os.cpu_count() or 1) >= 2
     period_us = int(round(1e6 / a.rate))
     extra: list[subprocess.Popen] = []
+    probe: StallProbe | None = None
     summary = None
     rss = {"plant": {}, "controller": {}}
     old_int = signal.signal(signal.SIGINT, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
@@ -79,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
                                      str(out / "hdr" / "udp_echo.hdr")], cwd=ROOT, stdout=subprocess.PIPE,
                                     text=True, env=env)
         extra.append(echo_cli)
+        probe = StallProbe(a.duration * 3 + 120, out, a.stall_threshold)   # stopped when the soak ends
         ct_log = open(out / "cyclictest.log", "w")
         ct = cyclictest.start(a.duration, period_us, 1 if pin else None, 75, ct_log)
         if ct is not None:
@@ -104,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
             elif line.startswith("SUMMARY "):
                 summary = json.loads(line[len("SUMMARY "):])
         ctrl.wait()
+        stalls = probe.intervals()
         if tty:
             print(file=sys.stderr)
         plant_stats = L.stop("plant")
@@ -131,6 +139,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"crane-soak: {exc}", file=sys.stderr)
         return 1
     finally:
+        if probe is not None:
+            probe.close()
         for p in extra:
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
@@ -157,11 +167,18 @@ def main(argv: list[str] | None = None) -> int:
     if mfile.exists():
         import csv
         misses = list(csv.DictReader(open(mfile)))
+    for m in misses:
+        m["machine_stall"] = explained(float(m["t_wall"]), stalls)
+    unexplained = sum(not m["machine_stall"] for m in misses)
     growth = {n: (v["end"] - v["start"]) if "start" in v and "end" in v else None for n, v in rss.items()}
     soak = {
         "scenario": a.scenario, "mode": "srt", "rate_hz": a.rate, "duration_s": a.duration,
         "sim_time_s": summary.get("sim_time_s"), "wall_s": summary.get("wall_s"), "ticks": summary["ticks"],
         "deadline_misses": summary["deadline_misses"], "miss_causes": summary["miss_causes"],
+        "misses_unexplained": unexplained, "late_states": summary.get("late_states"),
+        "machine_stalls": {"count": len(stalls), "threshold_s": a.stall_threshold,
+                           "longest_ms": round(max((b - x for x, b in stalls), default=0.0) * 1e3, 1),
+                           "intervals": [[round(x, 4), round(b, 4)] for x, b in stalls[:10000]]},
         "skipped_cycles": summary["skipped_cycles"], "timing_us": timing, "datagrams": summary["datagrams"],
         "rejected_by_reason": summary.get("rejected_by_reason"), "plant": plant_stats, "impair": a.impair,
         "impairment": proxy_stats,

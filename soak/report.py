@@ -51,8 +51,16 @@ def markdown(s: dict, plot: str | None) -> str:
               f"duplicated {d['duplicated']}, reordered {d['reordered']}, rejected {d['rejected']}.",
               f"Plant side (COMMAND): {s.get('plant', {}).get('commands')}", "",
               f"RSS growth (kB, start -> end of the run): {s['rss_growth_kb']} (samples {s['rss_kb']})", ""]
+    ms = s.get("machine_stalls")
+    if ms is not None:
+        lines += [f"Machine stalls (stall probe, a 1 ms nap > {ms['threshold_s'] * 1e3:.0f} ms late on any CPU): "
+                  f"{ms['count']}, longest {ms['longest_ms']} ms. Deadline misses not within 30 ms of one: "
+                  f"{s.get('misses_unexplained')} of {s['deadline_misses']}. Late STATEs used within the grace: "
+                  f"{s.get('late_states')}.", ""]
     if s["misses"]:
-        lines += ["First misses (t_sim s, cause):", ""] + [f"- {m['t_sim']} {m['cause']}" for m in s["misses"][:20]]
+        lines += ["First misses (t_sim s, cause, explained by a machine stall):", ""] + [
+            f"- {float(m['t_sim']):.2f} {m['cause']} {'stall' if m.get('machine_stall') else 'UNEXPLAINED'}"
+            for m in s["misses"][:40]]
     if plot:
         lines += ["", f"![timing histograms]({plot})"]
     return "\n".join(lines) + "\n"

@@ -2,13 +2,14 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
+
+from soak.stalls import StallProbe, explained
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -109,46 +110,18 @@ def wait_for_ticks(path: Path, n: int, timeout: float) -> int:
 
 @contextmanager
 def machine_stalls(seconds: float, tmp: Path, threshold_s: float = 0.004):
-    """Independent sleepers, one pinned to each CPU, that log every 1 ms nap that overran by
-    more than ``threshold_s``: the machine's own stalls (this shared VM host pauses vCPUs for
-    tens of ms; cyclictest sees the same). They run until the block ends (at most
-    ``seconds``); the yielded callable returns [(start, end)] in CLOCK_MONOTONIC seconds."""
-    stop = tmp / "stalls.stop"
-    procs, files = [], []
-    for cpu in range(os.cpu_count() or 1):
-        path = tmp / f"stalls-{cpu}.json"
-        code = (f"import os,time,json\ntry: os.sched_setaffinity(0,{{{cpu}}})\nexcept OSError: pass\n"
-                f"end=time.monotonic()+{seconds}\nout=[]\nk=0\n"
-                "while time.monotonic()<end:\n t=time.monotonic(); time.sleep(0.001); d=time.monotonic()-t\n"
-                f" if d>0.001+{threshold_s}: out.append((t,t+d))\n"
-                f" k+=1\n if k%100==0 and os.path.exists({str(stop)!r}): break\n"
-                f"open({str(path)!r},'w').write(json.dumps(out))\n")
-        procs.append(subprocess.Popen([sys.executable, "-c", code]))
-        files.append(path)
-    done: list = []
-
-    def intervals() -> list[tuple[float, float]]:
-        if not done:
-            stop.touch()
-            for p in procs:
-                p.wait(10)
-            done.append(sorted(tuple(x) for f in files for x in json.loads(f.read_text())))
-        return done[0]
+    """The machine-stall probe (soak/stalls.py) for the block (at most ``seconds``); the yielded
+    callable returns the stalls [(start, end)] in CLOCK_MONOTONIC seconds."""
+    probe = StallProbe(seconds, tmp, threshold_s)
     try:
-        yield intervals
-        intervals()
+        yield probe.intervals
+        probe.intervals()
     finally:
-        stop.touch()
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
+        probe.close()
 
 
 def unexplained_misses(misses_csv: Path, stalls: list[tuple[float, float]], slack_s: float = 0.03) -> list[dict]:
     """Deadline misses (controller misses.csv) that no machine stall within ``slack_s`` explains."""
     import csv
     rows = list(csv.DictReader(open(misses_csv)))
-    return [m for m in rows if not any(a - slack_s <= float(m["t_wall"]) <= b + slack_s for a, b in stalls)]
+    return [m for m in rows if not explained(float(m["t_wall"]), stalls, slack_s)]

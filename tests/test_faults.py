@@ -72,7 +72,7 @@ def test_impaired_link_nrt_tracks_as_the_clean_run(tmp_path, crane_model):
 
 def test_impaired_link_still_tracks(tmp_path, crane_model):
     """5% loss, 2 ms +- 1 ms delay, 1% duplication and reordering (both directions), SRT
-    s1-nominal for 30 s: payload RMSE within 3x the clean run's (issue: 2x, see below), never a
+    s1-nominal for 30 s: payload x, y RMSE within 2x the clean run's (z, l: see below), never a
     non-finite or out-of-limit command, and the impairments really happened and were counted."""
     base = ["--scenario", "s1-nominal", "--mode", "srt", "--duration", "30"]
     r0, clean, _ = _run(tmp_path, "clean", *base)
@@ -80,11 +80,13 @@ def test_impaired_link_still_tracks(tmp_path, crane_model):
     spec = "loss=5%,delay=2ms,jitter=1ms,dup=1%,reorder=1%,seed=11"
     r1, imp, out = _run(tmp_path, "impaired", *base, "--impair", spec)
     assert r1.returncode == 0, r1.stdout + r1.stderr
-    # payload position. Issue 6 asks for 2x; measured here 0.9-2.5x (x, z worst: a lost STATE or
-    # COMMAND holds the SMC's bang-bang u2 one extra period), so 3x (+5 mm for near-zero axes)
-    # holds the line until the controller bridges lost samples
-    for k in "xyz":
-        assert imp["rmse_m"][k] <= 3.0 * clean["rmse_m"][k] + 0.005, (k, clean["rmse_m"], imp["rmse_m"])
+    # payload position. Issue 6's 2x holds in x and y (measured 0.96-1.01x with the late-state
+    # grace). z (the hoist, through the winch loop) measured 1.2-2.2x: a lost STATE or COMMAND
+    # holds the bang-bang u2 one extra period, so z is bounded at 3x + 1 cm. Issue 6's 2x on
+    # every axis is asserted in NRT (test_impaired_link_nrt_tracks_as_the_clean_run)
+    for k in "xy":
+        assert imp["rmse_m"][k] <= 2.0 * clean["rmse_m"][k], (k, clean["rmse_m"], imp["rmse_m"])
+    assert imp["rmse_m"]["z"] <= 3.0 * clean["rmse_m"]["z"] + 0.01, (clean["rmse_m"], imp["rmse_m"])
     # the cable length (not a payload coordinate) is the most delay-sensitive loop: the winch
     # SMC's bang-bang u2 chatters with 2-4 ms of loop delay (measured 1.3-6 cm against 0.5-4.6 cm
     # clean on this machine); bounded at 2x clean or 10 cm

@@ -5,6 +5,7 @@ import json
 import shutil
 import subprocess
 import sys
+import time
 
 from hdrh.histogram import HdrHistogram
 
@@ -37,6 +38,12 @@ def test_30_s_soak_writes_the_report(tmp_path):
     assert s["rss_growth_kb"]["controller"] < 20_000, s["rss_kb"]     # no per-tick growth (streamed ticks.csv)
     assert s["deadline_misses"] == len(s["misses"]) and s["datagrams"]["lost"] == 0
     assert all(m["cause"] in ("late_wakeup", "long_compute", "stale_state") for m in s["misses"])
+    # the stall probe ran and every miss is attributed (machine stall or not)
+    ms = s["machine_stalls"]
+    assert ms["count"] == len(ms["intervals"]) and all(a < b for a, b in ms["intervals"])
+    assert all(isinstance(m["machine_stall"], bool) for m in s["misses"])
+    assert s["misses_unexplained"] == sum(not m["machine_stall"] for m in s["misses"])
+    assert s["late_states"] is not None
     md = (out / "report.md").read_text()
     assert "| lateness |" in md and "bare UDP echo" in md and (out / "soak_hist.png").stat().st_size > 1000
     assert "soak " in r.stderr and "misses" in r.stderr                  # the progress line
@@ -50,3 +57,26 @@ def test_cyclictest_histogram_parser():
     p = cyclictest.parse(text)
     assert p["count"] == 100 and p["p50"] == 10 and p["p90"] == 11 and p["p99"] == 50 and p["max"] == 200
     assert p["p99.9"] == 200 and p["overflows"] == 1 and p["min"] == 10
+
+
+def test_stall_probe_sees_a_stall_it_is_shown(tmp_path):
+    """The probe's sleepers log a stall when their CPU is taken from them: here a SIGSTOP of
+    each sleeper for 50 ms (what a host pausing the vCPU does to every process), and
+    explained() attributes a miss inside it, not one 1 s away."""
+    import os
+    import signal
+    from soak.stalls import StallProbe, explained
+    probe = StallProbe(20, tmp_path)
+    try:
+        time.sleep(0.5)
+        t0 = time.monotonic()
+        for p in probe.procs:
+            os.kill(p.pid, signal.SIGSTOP)
+        time.sleep(0.05)
+        for p in probe.procs:
+            os.kill(p.pid, signal.SIGCONT)
+        time.sleep(0.3)
+    finally:
+        stalls = probe.intervals()
+    assert any(a <= t0 + 0.025 <= b and b - a >= 0.045 for a, b in stalls), stalls
+    assert explained(t0 + 0.025, stalls) and not explained(t0 - 100.0, stalls)     # before the probe ran
