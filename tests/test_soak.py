@@ -62,7 +62,7 @@ def test_cyclictest_histogram_parser():
 def test_stall_probe_sees_a_stall_it_is_shown(tmp_path):
     """The probe's sleepers log a stall when their CPU is taken from them: here a SIGSTOP of
     each sleeper for 50 ms (what a host pausing the vCPU does to every process), and
-    explained() attributes a miss inside it, not one 1 s away."""
+    explained() attributes a miss inside it, not one outside the probe's run."""
     import os
     import signal
     from soak.stalls import StallProbe, explained
