@@ -146,7 +146,13 @@ def build_functions(p: CraneParams) -> dict[str, ca.Function]:
                            ["x", "rp"], ["tip", "J", "l_c", "sway_plumb"], opts),
         "kin7": ca.Function("kbc7_kin7", [q, rp], [dense(v) for v in kin7], ["q", "rp"], ["tip", "payload", "l8"],
                             opts),
+        # ^D R_6 of the setpoints (for the plumb line of an arbitrary, e.g. apparent, up direction)
+        "R6": ca.Function("kbc7_R6", [x4, rp], [dense(kin.frame6(p, x4, rp[0], rp[1], kin.SYM)[:3, :3])],
+                          ["x", "rp"], ["R6"], opts),
     }
+
+
+FUNCTIONS = ("dyn", "Ma", "energy", "tip", "kin7", "R6")     # build_functions' keys, in Dynamics' field order
 
 
 # --------------------------------------------------------------------------- compiled cache
@@ -255,6 +261,7 @@ class Dynamics:
     _energy: CFunction | _VMFunction
     _tip: CFunction | _VMFunction
     _kin7: CFunction | _VMFunction
+    _R6: CFunction | _VMFunction
     library: Path | None = None
 
     @classmethod
@@ -268,9 +275,8 @@ class Dynamics:
                               "CasADi's virtual machine, several times slower", RuntimeWarning, stacklevel=2)
         if so is not None:
             lib = ctypes.CDLL(str(so))
-            return cls(p, True, CFunction(lib, funcs["dyn"]), CFunction(lib, funcs["Ma"]),
-                       CFunction(lib, funcs["energy"]), CFunction(lib, funcs["tip"]), CFunction(lib, funcs["kin7"]), so)
-        return cls(p, False, *(_VMFunction(funcs[k]) for k in ("dyn", "Ma", "energy", "tip", "kin7")))
+            return cls(p, True, *(CFunction(lib, funcs[k]) for k in FUNCTIONS), so)
+        return cls(p, False, *(_VMFunction(funcs[k]) for k in FUNCTIONS))
 
     def M_a(self, q, qd, roll=0.0, pitch=0.0) -> tuple[np.ndarray, np.ndarray]:
         """Mass matrix M (7×7) and nonlinear vector a (7) of eq. (56)."""
@@ -295,6 +301,10 @@ class Dynamics:
         """(tip, payload) in the deck frame (m) and l8 (m) at configuration q, in one compiled call."""
         tip, pay, l8 = self._kin7(q, (roll, pitch))
         return tip.ravel(), pay.ravel(), float(l8.ravel()[0])
+
+    def frame6_rotation(self, x4, roll=0.0, pitch=0.0) -> np.ndarray:
+        """^D R_6 (3×3) of the tip frame at setpoints [θ0, d1, d2, d3] (kinematics.frame6, compiled)."""
+        return self._R6(x4, (roll, pitch))[0]
 
     def plumb_sway(self, x4, roll=0.0, pitch=0.0) -> np.ndarray:
         """θ6, θ7 (rad) of a rope hanging along the world vertical from the tip of [θ0, d1, d2, d3]."""

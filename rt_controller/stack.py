@@ -159,7 +159,7 @@ class AntiSwayStack:
         e = np.array([payload[0] - x_d[0], payload[1] - x_d[1], x_d[2] - tip[2], x_d[3] - l8])
         if self.apparent:
             up = kin.apparent_up(m.roll, m.pitch, m.yaw, m.acc_world, model.p.g)
-            R6 = kin.frame6(model.p, self.x_prev, m.roll, m.pitch)[:3, :3]
+            R6 = model.dyn.frame6_rotation(self.x_prev, m.roll, m.pitch)
             plumb = kin.plumb_sway_angles(R6, m.roll, m.pitch, up=up)
         else:
             up, plumb = None, model.dyn.plumb_sway(self.x_prev, m.roll, m.pitch)

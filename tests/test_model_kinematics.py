@@ -126,3 +126,14 @@ def test_fall_angle_keeps_x6_level_in_the_world():
             T, _ = kin.frames_dh(P, qq, r, pch)
             x6_world_z = kin.gravity_up(r, pch) @ T["6"][:3, 0]
             assert abs(x6_world_z) < tol, (r, pch, th0, x6_world_z)
+
+
+def test_compiled_frame6_rotation_equals_the_numpy_chain(crane_model):
+    """^D R_6 in its two forms: compiled (Dynamics.frame6_rotation, used by the stack's apparent
+    plumb) and numpy (kinematics.frame6), at random setpoints and ship tilts."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        x4 = np.array([rng.uniform(-3, 3), rng.uniform(0, 2), rng.uniform(0, 2), rng.uniform(0, 1.5)])
+        roll, pitch = rng.uniform(-0.1, 0.1, 2)
+        R = crane_model.dyn.frame6_rotation(x4, roll, pitch)
+        assert np.allclose(R, kin.frame6(crane_model.p, x4, roll, pitch)[:3, :3], atol=1e-12)
