@@ -6,7 +6,9 @@ so setpoints x = [θ0, d1, d2, d3]_dm are found by Gauss-Newton on
     f(x) = [tip(x) − [x, y, z]_dm ; f4],   f4 = |x − x'|²   (eqs. (81)-(85); x' = last step's setpoints)
     δ = −κ ∇f(x)⁺ f(x),  |δ_j| <= δ_j,max,  x ← x + δ         (eqs. (79), (80), (86))
 
-for up to i_max iterations or until |tip − target| < tolerance. Reading of eq. (80): ∇f
+for up to i_max iterations or until |tip − target| < tolerance (App. E's 1 mm, read as the
+per-step travel at 100 Hz and scaled with dt: a fixed 1 mm made a staircase reference at
+1 kHz). Reading of eq. (80): ∇f
 is singular at x = x' (the gradient of f4 vanishes there), so [∇f]⁻¹ is taken as the
 Moore-Penrose pseudo-inverse: the minimum-norm Gauss-Newton step, which is the smallest
 setpoint change, f4's purpose. Setpoints are clamped to the strokes. The winch setpoint
@@ -105,7 +107,7 @@ class TrajectoryOptimizer:
         self.kappa = cfg["kappa"]
         self.i_max = cfg["i_max"]
         self.delta_rate = np.asarray(cfg["delta_max_per_s"], dtype=float)
-        self.tol = cfg["tolerance_m"]
+        self.tol_rate = cfg["tolerance_m_per_s"]       # x dt: the stop scales with the per-step travel
         self.lo = np.array([-np.inf, strokes["d1"][0], strokes["d2"][0], strokes["d3"][0]])
         self.hi = np.array([np.inf, strokes["d1"][1], strokes["d2"][1], strokes["d3"][1]])
         self._gn = None
@@ -121,7 +123,7 @@ class TrajectoryOptimizer:
         """One control step: setpoints near ``x_prev`` whose tip reaches ``target`` (deck frame, m)."""
         if self._gn is None:
             return self.solve_numpy(x_prev, target, l_dm, roll, pitch, dt)
-        x, err, it, lc = self._gn(x_prev, target, (roll, pitch), self.delta_rate * dt, self.kappa, self.tol,
+        x, err, it, lc = self._gn(x_prev, target, (roll, pitch), self.delta_rate * dt, self.kappa, self.tol_rate * dt,
                                   np.maximum(self.lo, -1e300), np.minimum(self.hi, 1e300))
         x = x.ravel()
         if not np.all(np.isfinite(x)):                    # a singular 4x4 system: numpy takes the pseudo-inverse
@@ -134,12 +136,13 @@ class TrajectoryOptimizer:
         """The same step in numpy around the compiled tip (the reference form)."""
         x = np.array(x_prev, dtype=float)
         dmax = self.delta_rate * dt
+        tol = self.tol_rate * dt
         err, i = np.inf, 0
         for i in range(1, self.i_max + 1):
             tip, J, _ = self.tip(x, roll, pitch)
             r = tip - target
             err = float(np.linalg.norm(r))
-            if err < self.tol:
+            if err < tol:
                 i -= 1
                 break
             grad_f4 = 2.0 * (x - x_prev)

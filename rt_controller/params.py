@@ -206,7 +206,7 @@ CONTROLLER_SCHEMA = {
                  "rho_l_per_s": "float", "xi_x_bounds": "range", "xi_y_bounds": "range", "xi_z_bounds": "range",
                  "xi_l_bounds": "range", "xi_initial": "vec4", "plumb": "str",
                  "damping_per_s": "float", "damping_leak_s": "float", "damping_limit_m": "float"},
-    "optimizer": {"kappa": "float", "i_max": "int", "delta_max_per_s": "vec4", "tolerance_m": "float"},
+    "optimizer": {"kappa": "float", "i_max": "int", "delta_max_per_s": "vec4", "tolerance_m_per_s": "float"},
     "smc": {k: "vec7" for k in ("lambda", "k_alpha", "phi_alpha", "k_beta", "phi_beta")},
     "reference": {"omega": "float", "zeta": "float", "resume_blend_s": "float"},
     "loop": {"spin_margin_s": "float", "fine_spin_s": "float", "phase_offset_frac": "float", "phase_offset_max_frac": "float",

@@ -4,6 +4,7 @@ held pose (no setpoint step) and rejoins the planned path."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from rt_controller.params import load_controller_config
 from rt_controller.stack import AntiSwayStack, Measurement, ReferenceFilter
@@ -51,3 +52,36 @@ def test_resume_starts_at_the_held_pose_and_rejoins_the_plan(crane_model):
     T = cfg["reference"]["resume_blend_s"]
     out = stack.step(_at_rest(crane_model, 3.0 + 15 * T, held), dt)
     assert np.allclose(out.x_d, stack._planned(3.0 + 15 * T), atol=1e-4)       # back on the plan
+
+
+@pytest.mark.parametrize("rate,bound", [(100.0, 0.02), (1000.0, 0.002)])
+def test_stack_tracks_the_moving_trajectory_at_100_hz_and_1_khz(crane_model, rate, bound):
+    """Lockstep in one process (the twin on a level deck, the stack at ``rate``), the
+    trajectory moving (eqs. (97)-(99), scale 1), modifier off, 3 s: the boom, jib and
+    extension follow their filtered setpoints: within 2 cm at 100 Hz (measured 1.1 cm: the
+    SMC chatters at 50 Hz) and 2 mm at 1 kHz (measured < 0.2 mm). With App. E's 1 mm
+    stop fixed instead of scaled with dt, the 1 kHz reference became a staircase and the boom
+    fell 0.25 m behind in 3 s."""
+    from plant_server.ship_motion import LevelDeck
+    from plant_server.twin import CraneTwin
+    cfg = load_controller_config()
+    stack = AntiSwayStack(crane_model, cfg, "off", 1.0)
+    tw = CraneTwin(ship=LevelDeck())
+    sat = np.array(crane_model.p.act_saturation)
+    q0 = crane_model.initial_q()
+    worst = 0.0
+    try:
+        tw.reset(q0, efforts=crane_model.holding_efforts(q0))
+        dt = 1.0 / rate
+        n = max(1, round(dt / tw.dt))
+        for k in range(int(3.0 * rate)):
+            s = tw.state()
+            out = stack.step(Measurement(s.t, s.q, s.qd, s.f_applied, 0.0, 0.0, 0.0, 0.0), dt)
+            tw.command(np.clip(out.efforts, -sat, sat))
+            for _ in range(n):
+                tw.step()
+            if s.t > 0.5:
+                worst = max(worst, float(np.max(np.abs(s.q[1:4] - out.q_d[1:4]))))
+    finally:
+        tw.close()
+    assert worst < bound, worst
