@@ -449,10 +449,7 @@ class Controller:
                 # holding a command (possibly saturated) for ever is not safe: STOP, plant to safe hold
                 self.lost = f"{self._nonfinite_run} non-finite results in a row at t={st.t:.3f} s: STOP sent"
                 log.error("ALARM %s", self.lost)
-                try:
-                    self._tcp.write(self.session.send(proto.Stop("fault: non-finite control output")))
-                except (proto.ProtocolError, RuntimeError):
-                    pass
+                self._send_stop("fault: non-finite control output")
                 return
         else:
             self._nonfinite_run = 0
@@ -601,10 +598,9 @@ class Controller:
             used = st.seq
             if self._not_running(st):
                 return "lost"
-            if self.latest_recv_ns <= this_deadline:          # a late state says nothing about the phase
-                phase.observe(self.latest_recv_ns, st.t)
-                phase_err = this_deadline - (self.latest_recv_ns + phase.offset_ns)
-                deadline -= max(-500_000, min(500_000, phase_err // 10))
+            phase.observe(self.latest_recv_ns, st.t)
+            phase_err = this_deadline - (self.latest_recv_ns + phase.offset_ns)    # a late state pulls it later
+            deadline -= max(-500_000, min(500_000, phase_err // 10))
             if self._elapsed(st) >= self.opt.duration_s:
                 return "done"
             self._tick(st, period, now, late_us, this_deadline)
@@ -623,14 +619,18 @@ class Controller:
                 log.info(self.stats.line())
         return "lost"
 
+    def _send_stop(self, reason: str) -> None:
+        """STOP on the session channel (plant to safe hold); a session already closing is not an error."""
+        try:
+            self._tcp.write(self.session.send(proto.Stop(reason)))
+        except (proto.ProtocolError, RuntimeError):
+            pass
+
     def _hrt_fault(self, cause: str, t: float) -> str:
         """HRT (protocol/SPEC.md section 5): our own missed deadline -> STOP, stop commanding."""
         self.hrt_fault = f"{cause} at t={t - (self.t_sim0 or 0.0):.3f} s"
         log.error("HRT deadline miss (%s): STOP sent, commanding stopped", self.hrt_fault)
-        try:
-            self._tcp.write(self.session.send(proto.Stop("deadline_miss")))
-        except (proto.ProtocolError, RuntimeError):
-            pass
+        self._send_stop("deadline_miss")
         self.lost = f"HRT deadline miss ({self.hrt_fault})"
         return "hrt_fault"
 
