@@ -80,8 +80,8 @@ def test_impaired_link_still_tracks(tmp_path, crane_model):
     spec = "loss=5%,delay=2ms,jitter=1ms,dup=1%,reorder=1%,seed=11"
     r1, imp, out = _run(tmp_path, "impaired", *base, "--impair", spec)
     assert r1.returncode == 0, r1.stdout + r1.stderr
-    # payload position. Issue 6's 2x holds in x and y (measured 0.96-1.01x with the late-state
-    # grace). z (the hoist, through the winch loop) measured 1.2-2.2x: a lost STATE or COMMAND
+    # payload position. Issue 6's 2x holds in x and y (measured 0.83-1.04x with the late-state
+    # grace). z (the hoist, through the winch loop) measured 1.05-2.2x: a lost STATE or COMMAND
     # holds the bang-bang u2 one extra period, so z is bounded at 3x + 1 cm. Issue 6's 2x on
     # every axis is asserted in NRT (test_impaired_link_nrt_tracks_as_the_clean_run)
     for k in "xy":
