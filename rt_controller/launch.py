@@ -16,6 +16,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def end_process(proc: subprocess.Popen, grace_s: float = 10.0) -> None:
+    """End a child we started: SIGTERM, then SIGKILL if it has not exited after ``grace_s``."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(grace_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+
+
 def free_udp_port(host: str = "127.0.0.1") -> int:
     """A UDP port free now (bound and released; loopback runs only, so a race is unlikely)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -107,12 +118,8 @@ class Launcher:
     def cleanup(self) -> None:
         for p in self.procs.values():
             if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
+                p.send_signal(signal.SIGTERM)       # all at once, then wait for each
         for p in self.procs.values():
-            try:
-                p.wait(5)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
+            end_process(p, 5.0)
         for f in self._logs:
             f.close()

@@ -22,6 +22,7 @@ tests/test_optimizer_compiled.py checks that the two agree.
 """
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import logging
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ import casadi as ca
 import numpy as np
 
 from . import kinematics as kin
+from .dynamics import CFunction, compile_functions, default_cache_dir
 
 log = logging.getLogger(__name__)
 
@@ -89,8 +91,6 @@ def build_gauss_newton(p, i_max: int) -> ca.Function:
 
 def _compiled_gauss_newton(model, i_max: int):
     """The compiled step (a CFunction), from the model's cache directory; None without a compiler."""
-    from .dynamics import CFunction, compile_functions, default_cache_dir
-    import ctypes
     h = hashlib.sha256(repr(model.p.digest_items()).encode())
     for src in (__file__, kin.__file__):
         h.update(Path(src).read_bytes())
@@ -110,6 +110,7 @@ class TrajectoryOptimizer:
         self.tol_rate = cfg["tolerance_m_per_s"]       # x dt: the stop scales with the per-step travel
         self.lo = np.array([-np.inf, strokes["d1"][0], strokes["d2"][0], strokes["d3"][0]])
         self.hi = np.array([np.inf, strokes["d1"][1], strokes["d2"][1], strokes["d3"][1]])
+        self._lo_c, self._hi_c = np.maximum(self.lo, -1e300), np.minimum(self.hi, 1e300)   # finite for C
         self._gn = None
         if compiled if compiled is not None else model.dyn.compiled:
             try:
@@ -124,7 +125,7 @@ class TrajectoryOptimizer:
         if self._gn is None:
             return self.solve_numpy(x_prev, target, l_dm, roll, pitch, dt)
         x, err, it, lc = self._gn(x_prev, target, (roll, pitch), self.delta_rate * dt, self.kappa, self.tol_rate * dt,
-                                  np.maximum(self.lo, -1e300), np.minimum(self.hi, 1e300))
+                                  self._lo_c, self._hi_c)
         x = x.ravel()
         if not np.all(np.isfinite(x)):                    # a singular 4x4 system: numpy takes the pseudo-inverse
             self.fallbacks += 1

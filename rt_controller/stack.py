@@ -152,7 +152,7 @@ class AntiSwayStack:
         x_d = self._planned(m.t)
         if self.blend is not None:                     # rejoining the path after a safe hold
             s = (m.t - self.blend[0]) / self.cfg["reference"]["resume_blend_s"]
-            if s < 30.0:
+            if s < 30.0:                               # (1 + s) e^-s < 1e-11 beyond
                 x_d = x_d + (1.0 + s) * math.exp(-s) * self.blend[1]
         # errors for self-tuning (signs in trajectory_modifier's docstring)
         tip, payload, l8 = model.dyn.kin7(q, m.roll, m.pitch)

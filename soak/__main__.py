@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from rt_controller.launch import ROOT, Launcher, impair_spec_error
+from rt_controller.launch import ROOT, Launcher, end_process, impair_spec_error
 
 from . import cyclictest
 from .report import FIELDS, load_hdr, markdown, plot, ratio, stats
@@ -142,12 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         if probe is not None:
             probe.close()
         for p in extra:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-                try:
-                    p.wait(5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+            end_process(p, 5.0)
         L.cleanup()
         signal.signal(signal.SIGINT, old_int)
     if summary is None:

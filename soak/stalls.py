@@ -42,11 +42,11 @@ class StallProbe:
         return self._done
 
     def close(self) -> None:
-        self.stop_file.touch()
+        self.stop_file.touch()                      # each sleeper writes its stalls and exits within ~0.1 s
         for p in self.procs:
             try:
                 p.wait(10)
-            except subprocess.TimeoutExpired:
+            except subprocess.TimeoutExpired:        # (SIGTERM would lose its file: kill a hung one)
                 p.kill()
                 p.wait(5)
 

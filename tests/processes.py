@@ -9,20 +9,10 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+from rt_controller.launch import end_process  # noqa: F401  (re-exported for the tests)
 from soak.stalls import StallProbe, explained
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def end_process(proc: subprocess.Popen) -> None:
-    """End a child we started: SIGTERM, then SIGKILL after 10 s."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
 
 
 @contextmanager

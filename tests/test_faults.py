@@ -82,11 +82,11 @@ def test_impaired_link_still_tracks(tmp_path, crane_model):
     assert r1.returncode == 0, r1.stdout + r1.stderr
     # payload position. Issue 6's 2x holds in x and y (measured 0.83-1.04x with the late-state
     # grace). z (the hoist, through the winch loop) measured 1.05-2.2x: a lost STATE or COMMAND
-    # holds the bang-bang u2 one extra period, so z is bounded at 3x + 1 cm. Issue 6's 2x on
+    # holds the bang-bang u2 one extra period, so z is bounded at 3x (+5 mm for a near-zero clean z). Issue 6's 2x on
     # every axis is asserted in NRT (test_impaired_link_nrt_tracks_as_the_clean_run)
     for k in "xy":
         assert imp["rmse_m"][k] <= 2.0 * clean["rmse_m"][k], (k, clean["rmse_m"], imp["rmse_m"])
-    assert imp["rmse_m"]["z"] <= 3.0 * clean["rmse_m"]["z"] + 0.01, (clean["rmse_m"], imp["rmse_m"])
+    assert imp["rmse_m"]["z"] <= 3.0 * clean["rmse_m"]["z"] + 0.005, (clean["rmse_m"], imp["rmse_m"])
     # the cable length (not a payload coordinate) is the most delay-sensitive loop: the winch
     # SMC's bang-bang u2 chatters with 2-4 ms of loop delay (measured 1.3-6 cm against 0.5-4.6 cm
     # clean on this machine); bounded at 2x clean or 10 cm

@@ -41,4 +41,4 @@ def test_compiled_and_numpy_gauss_newton_agree(crane_model, both, dt):
         assert a.theta_w == pytest.approx(b.theta_w, abs=1e-9)
         n_iter.add(a.iterations)
     assert both.fallbacks == 0
-    assert {0, CFG["optimizer"]["i_max"]} <= n_iter or len(n_iter) >= 2, n_iter   # converged and capped cases
+    assert CFG["optimizer"]["i_max"] in n_iter and min(n_iter) < CFG["optimizer"]["i_max"], n_iter  # capped and early stops
