@@ -23,6 +23,7 @@ import gc
 import logging
 import math
 import os
+import select
 import socket
 import time
 from dataclasses import dataclass
@@ -36,7 +37,7 @@ from protocol import CommandFlag, Mode, Role
 from .model import CraneModel
 from .params import load_controller_config
 from .stack import AntiSwayStack, Measurement
-from .phase_lock import PhaseOffset
+from .phase_lock import PhaseOffset, arrival_anchor_ns
 from .ticklog import TickLog
 from .timing import TickStats
 
@@ -164,6 +165,7 @@ class Controller:
         self._nonfinite_run = 0               # consecutive non-finite stack results
         self._start_wall = 0.0
         self.phase: PhaseOffset | None = None
+        self._align: list | None = None      # (recv_ns, t_sim) of each STATE while phase-aligning after START
 
     # ---------------------------------------------------------------- I/O callbacks
     def on_datagram(self, data: bytes) -> None:
@@ -172,6 +174,8 @@ class Controller:
         st = self.rx.receive(data)
         if st is not None:
             self.latest, self.latest_recv_ns = st, time.monotonic_ns()
+            if self._align is not None:
+                self._align.append((self.latest_recv_ns, st.t))
 
     def on_session(self, msg) -> None:
         if isinstance(msg, proto.Stop):
@@ -527,20 +531,31 @@ class Controller:
         margin = self.loop_cfg["spin_margin_s"]
         grace_ns = int(self.loop_cfg["late_state_grace_frac"] * p_ns)
         fine_spin = min(self.loop_cfg["fine_spin_s"], 0.5 * period)
-        # phase-lock to the plant's paced stream. The plant answers START with one STATE at once
-        # (off the pacer's phase), so align coarsely on the third STATE after START, then keep
-        # each tick phase_offset after its state's arrival with a slow loop (10% of the error per
-        # tick, at most 0.5 ms), which also follows clock drift between hosts.
-        first_seq = self.latest.seq if self.latest else 0
-        end = time.monotonic() + 2.0
-        while (self.latest is None or self.latest.seq <= first_seq + 2) and time.monotonic() < end:
-            self._drain_udp()
-            await asyncio.sleep(0)
+        # phase-lock to the plant's paced stream: the first deadline is phase_offset after the
+        # expected arrival of the newest of [loop] align_states STATEs after START (the minimum
+        # of recv - t_sim, rt_controller/phase_lock.py arrival_anchor_ns: robust to a state read
+        # late and to the off-phase STATE answering START), then each tick stays phase_offset
+        # after its state's arrival with a slow loop (10% of the error per tick, at most 0.5 ms),
+        # which also follows clock drift between hosts.
         lc = self.loop_cfg
+        # collected in on_datagram (read by uvloop or the drain) while this coroutine sleeps: a
+        # busy wait here at SCHED_FIFO starved a plant sharing our CPU for 50-90 ms after START
+        self._align = samples = []
+        end = time.monotonic() + 2.0
+        while len(samples) < lc["align_states"] and time.monotonic() < end and not self.lost:
+            await asyncio.sleep(min(period, 0.005))
+        self._align = None
         phase = PhaseOffset(p_ns, lc["phase_offset_frac"], lc["phase_offset_max_frac"],
                             int(lc["phase_margin_s"] * 1e9), lc["phase_offset_adaptive"])
         self.phase = phase
-        deadline = self.latest_recv_ns + phase.offset_ns
+        if not samples:
+            self.lost = self.lost or "no STATE within 2 s of START"
+            log.error("%s: stop commanding", self.lost)
+            return "lost"
+        deadline = arrival_anchor_ns(samples) + phase.offset_ns
+        rel = [r - int(round(t * 1e9)) for r, t in samples]
+        log.info("phase aligned on %d STATEs: read-time spread %.0f us, first deadline in %.0f us", len(samples),
+                 (max(rel) - min(rel)) / 1e3, (deadline - time.monotonic_ns()) / 1e3)
         used = 0
         stale = 0
         last_line = time.monotonic()
@@ -576,8 +591,14 @@ class Controller:
             if st is not None and st.seq <= used and grace_ns:
                 # no fresh STATE yet: wait up to the grace for a late one (a plant hiccup of a few
                 # ms); its command still reaches the plant before its next period
+                # (in the kernel, woken by the datagram: spinning here at SCHED_FIFO could starve
+                # the very plant whose STATE we wait for, if it shares our CPU)
                 end = this_deadline + grace_ns
-                while self.latest.seq <= used and time.monotonic_ns() < end:
+                while self.latest.seq <= used:
+                    rem = (end - time.monotonic_ns()) / 1e9
+                    if rem <= 0:
+                        break
+                    select.select((self._udp_sock,), (), (), rem)
                     self._drain_udp()
                 if self.latest.seq > used:
                     st, now = self.latest, time.monotonic_ns()     # its age is taken from now on

@@ -212,7 +212,8 @@ CONTROLLER_SCHEMA = {
     "loop": {"spin_margin_s": "float", "fine_spin_s": "float", "phase_offset_frac": "float", "phase_offset_max_frac": "float",
              "phase_offset_adaptive": "bool", "phase_margin_s": "float", "rt_priority": "int",
              "state_timeout_periods": "int", "recover_wait_s": "float", "start_timeout_s": "float",
-             "nonfinite_stop_ticks": "int", "late_state_grace_frac": "float"},
+             "nonfinite_stop_ticks": "int", "late_state_grace_frac": "float",
+             "align_states": "int"},
     "diagnostics": {k: "float" for k in ("warn_lateness_us", "error_lateness_us", "warn_compute_us", "error_compute_us")},
 }
 

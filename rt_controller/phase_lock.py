@@ -34,3 +34,18 @@ class PhaseOffset:
             a = np.fromiter(self._r, dtype=np.int64)
             spread = int(np.percentile(a, 99) - np.percentile(a, 50))
             self.offset_ns = max(self.lo, min(self.hi, spread + self.margin))
+
+
+def arrival_anchor_ns(samples: list[tuple[int, float]]) -> int:
+    """Expected arrival time (our clock, ns) of the newest of ``samples`` (recv_ns, t_sim_s).
+
+    Paced STATEs are one plant period apart in simulated time, so recv − t_sim is constant
+    for a state read at once and larger for one read late (the loop busy, the process not
+    scheduled) or sent off the pacer's phase (the STATE answering START). The minimum over
+    a few states is therefore the stream's phase, and the newest state's expected arrival
+    is that minimum plus its t_sim. Aligning on one state's read time instead put the first
+    deadlines up to 7 ms late in a 10 ms period, and HRT faulted in its first ticks."""
+    if not samples:
+        raise ValueError("arrival_anchor_ns needs at least one (recv_ns, t_sim_s) sample")
+    base = min(r - int(round(t * 1e9)) for r, t in samples)
+    return base + int(round(samples[-1][1] * 1e9))

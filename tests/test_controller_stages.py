@@ -201,3 +201,19 @@ def test_phase_offset_widens_to_the_arrival_spread_and_no_further():
     assert 2_200_000 <= wide.offset_ns <= 2_450_000        # p99 - p50 of U(0, 3 ms) = 1.47 ms, + 0.8 ms margin
     assert fixed.offset_ns == 2_000_000
     assert late.offset_ns == 6_000_000                     # capped at phase_offset_max_frac
+
+
+def test_arrival_anchor_is_the_stream_phase_not_one_late_read():
+    """The first deadline's anchor: states read late (the loop busy) or sent off-phase (the STATE
+    answering START repeats the previous t_sim) do not move it; a state read at once does."""
+    from rt_controller.phase_lock import arrival_anchor_ns
+    p, clock = 10_000_000, 987_654_321_000
+    t = [0.13, 0.13, 0.14, 0.15, 0.16]                     # the second answers START, 4 ms after the first
+    recv = [clock + 13 * p, clock + 13 * p + 4_000_000, clock + 14 * p + 7_000_000,
+            clock + 15 * p + 2_000_000, clock + 16 * p + 5_000_000]
+    samples = list(zip(recv, t))
+    assert arrival_anchor_ns(samples) == clock + 16 * p        # the newest state's on-time arrival
+    assert arrival_anchor_ns(samples[2:]) == clock + 16 * p + 2_000_000   # only late reads: the least late
+    assert arrival_anchor_ns(samples[:1]) == clock + 13 * p
+    with pytest.raises(ValueError):
+        arrival_anchor_ns([])
