@@ -25,6 +25,7 @@ import json
 import logging
 import math
 import secrets
+import socket
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -110,6 +111,7 @@ class Plant:
         self.twin: CraneTwin | None = None
         self._twin_key = None
         self.udp: asyncio.DatagramTransport | None = None
+        self.udp_sock: socket.socket | None = None   # the same socket, read directly by drain()
         self.conn: SessionConnection | None = None
         self.rx: proto.DataReceiver | None = None
         self._seq = proto.SequenceCounter()
@@ -342,6 +344,10 @@ class Plant:
                 time.sleep(fine)
             while time.monotonic() < nxt:
                 pass
+            # commands that arrived while we slept in the kernel or spun are applied before this
+            # period's check (the event loop would serve them only after it: the HRT deadline
+            # was 1.5 ms before the period, and SRT flagged such commands LATE)
+            self.drain()
             now = time.monotonic()
             if now - nxt > period:                              # overrun: skip, do not burst
                 nxt += period * math.floor((now - nxt) / period)
@@ -362,6 +368,22 @@ class Plant:
                 self.twin.step()
             self.send_state(new_step=True)
             self.fresh = False
+
+    def drain(self) -> None:
+        """Handle every datagram waiting on the data socket now (non-blocking)."""
+        sock = self.udp_sock
+        while sock is not None:
+            try:
+                data = sock.recv(65536, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                log.debug("UDP error: %s", exc)
+                return
+            try:
+                self.on_datagram(data)
+            except Exception:                          # never let one datagram take the plant down
+                log.exception("datagram handling failed")
 
     def _nrt_watchdog(self, now: float) -> None:
         if not self.running:
@@ -453,8 +475,11 @@ class SessionConnection(asyncio.Protocol):
 
 async def serve(plant: Plant, port: int, data_port: int, ready=None) -> None:
     loop = asyncio.get_running_loop()
-    udp, _ = await loop.create_datagram_endpoint(lambda: DataProtocol(plant), local_addr=(plant.host, data_port))
-    plant.udp = udp
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind((plant.host, data_port))
+    sock.setblocking(False)
+    udp, _ = await loop.create_datagram_endpoint(lambda: DataProtocol(plant), sock=sock)
+    plant.udp, plant.udp_sock = udp, sock
     server = await loop.create_server(lambda: SessionConnection(plant), plant.host, port)
     ports = {"session_port": server.sockets[0].getsockname()[1], "data_port": udp.get_extra_info("sockname")[1]}
     log.info("listening on %s: session %d, data %d", plant.host, ports["session_port"], ports["data_port"])

@@ -165,7 +165,7 @@ class Controller:
         self._nonfinite_run = 0               # consecutive non-finite stack results
         self._start_wall = 0.0
         self.phase: PhaseOffset | None = None
-        self._align: list | None = None      # (recv_ns, t_sim) of each STATE while phase-aligning after START
+        self._align: list | None = None      # (recv_ns, t_sim) of each STATE while phase-aligning
 
     # ---------------------------------------------------------------- I/O callbacks
     def on_datagram(self, data: bytes) -> None:
@@ -347,12 +347,31 @@ class Controller:
         self.stack.started = False                      # the stack restarts from the measured configuration,
         self.stack.resuming = self.sessions[-1]["starts"] > 0   # continuing its trajectory after a safe hold
         self._stops_seen = len(self.plant_stops)
+        pre: list[tuple[int, float]] = []
+        if self.opt.mode != "nrt":
+            # the stream's phase from the READY stream, before START: the plant's command timeout
+            # (3 periods in HRT) runs from START, too short to align after it. STATEs queued during
+            # the warm-up or the idle wait are read first and not taken (they were read late).
+            self._drain_udp()
+            n = self.loop_cfg["align_states"]
+            pre = await self._collect_arrivals(n, (n + 3) * period)
         self._running_seen, self._start_wall = False, time.monotonic()
         self._tcp.write(self.session.send(proto.Start()))
         self.sessions[-1]["starts"] += 1
         if self.opt.mode == "nrt":
             return await self._run_nrt(period)
-        return await self._run_fixed_rate(period)
+        return await self._run_fixed_rate(period, pre)
+
+    async def _collect_arrivals(self, n: int, timeout_s: float) -> list[tuple[int, float]]:
+        """(recv_ns, t_sim) of the next ``n`` STATEs (at most ``timeout_s``), recorded by
+        on_datagram while this coroutine sleeps in the event loop: a busy wait here at
+        SCHED_FIFO starved a plant sharing our CPU for 50-90 ms (measured)."""
+        self._align = samples = []
+        end = time.monotonic() + timeout_s
+        while len(samples) < n and time.monotonic() < end and not self.lost:
+            await asyncio.sleep(0.002)
+        self._align = None
+        return samples
 
     def _plant_stopped(self) -> bool:
         return len(self.plant_stops) > self._stops_seen
@@ -526,25 +545,20 @@ class Controller:
                 return "plant_stop"
         return "lost"
 
-    async def _run_fixed_rate(self, period: float) -> None:
+    async def _run_fixed_rate(self, period: float, pre: list[tuple[int, float]]) -> None:
         p_ns = int(period * 1e9)
         margin = self.loop_cfg["spin_margin_s"]
         grace_ns = int(self.loop_cfg["late_state_grace_frac"] * p_ns)
         fine_spin = min(self.loop_cfg["fine_spin_s"], 0.5 * period)
         # phase-lock to the plant's paced stream: the first deadline is phase_offset after the
-        # expected arrival of the newest of [loop] align_states STATEs after START (the minimum
-        # of recv - t_sim, rt_controller/phase_lock.py arrival_anchor_ns: robust to a state read
-        # late and to the off-phase STATE answering START), then each tick stays phase_offset
-        # after its state's arrival with a slow loop (10% of the error per tick, at most 0.5 ms),
-        # which also follows clock drift between hosts.
+        # stream's phase, the earliest recv - t_sim of [loop] align_states STATEs read before
+        # START (rt_controller/phase_lock.py arrival_anchor_ns: robust to a state read late),
+        # rolled on to the next period to come. A plant that does not stream before START is
+        # aligned on the first two STATEs after it (the minimum skips the one answering START).
+        # Each tick then stays phase_offset after its state's arrival with a slow loop (10% of
+        # the error per tick, at most 0.5 ms), which also follows clock drift between hosts.
         lc = self.loop_cfg
-        # collected in on_datagram (read by uvloop or the drain) while this coroutine sleeps: a
-        # busy wait here at SCHED_FIFO starved a plant sharing our CPU for 50-90 ms after START
-        self._align = samples = []
-        end = time.monotonic() + 2.0
-        while len(samples) < lc["align_states"] and time.monotonic() < end and not self.lost:
-            await asyncio.sleep(min(period, 0.005))
-        self._align = None
+        samples = pre or await self._collect_arrivals(2, 2.0)
         phase = PhaseOffset(p_ns, lc["phase_offset_frac"], lc["phase_offset_max_frac"],
                             int(lc["phase_margin_s"] * 1e9), lc["phase_offset_adaptive"])
         self.phase = phase
@@ -553,9 +567,12 @@ class Controller:
             log.error("%s: stop commanding", self.lost)
             return "lost"
         deadline = arrival_anchor_ns(samples) + phase.offset_ns
+        now = time.monotonic_ns()
+        if deadline <= now:
+            deadline += ((now - deadline) // p_ns + 1) * p_ns
         rel = [r - int(round(t * 1e9)) for r, t in samples]
-        log.info("phase aligned on %d STATEs: read-time spread %.0f us, first deadline in %.0f us", len(samples),
-                 (max(rel) - min(rel)) / 1e3, (deadline - time.monotonic_ns()) / 1e3)
+        log.info("phase aligned on %d STATEs%s: read-time spread %.0f us, first deadline in %.0f us", len(samples),
+                 " before START" if pre else " after START", (max(rel) - min(rel)) / 1e3, (deadline - now) / 1e3)
         used = 0
         stale = 0
         last_line = time.monotonic()
@@ -622,6 +639,8 @@ class Controller:
             phase.observe(self.latest_recv_ns, st.t)
             phase_err = this_deadline - (self.latest_recv_ns + phase.offset_ns)    # a late state pulls it later
             deadline -= max(-500_000, min(500_000, phase_err // 10))
+            if not self._running_seen:
+                continue        # a STATE sent before the plant took our START: its echo would be refused
             if self._elapsed(st) >= self.opt.duration_s:
                 return "done"
             self._tick(st, period, now, late_us, this_deadline)

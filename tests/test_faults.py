@@ -267,21 +267,49 @@ def test_flood_of_malformed_and_spoofed_datagrams(tmp_path):
     assert s["ticks"] >= 1300 and s["plant_stops"] == []
 
 
-def test_hrt_forced_deadline_miss_puts_both_sides_in_safe_state(tmp_path):
-    """HRT, a 60 ms stall injected into one controller tick: the plant goes to safe hold
-    (deadline_miss) and the controller sends STOP and stops commanding (protocol/SPEC.md 5)."""
-    with plant_process("--key", KEY) as (plant, ports, plant_log):
+def _hrt_run_with_stall(tmp: Path, attempt: int):
+    """One HRT run, a 60 ms stall forced into the controller's tick at plant time 2 s, with the
+    machine-stall probe watching; (summary, plant stats, plant log, stalls, wall time of the stall)."""
+    # HRT is deployed with both sides real-time: the plant at SCHED_FIFO 70 (below the controller's
+    # 80 and the probe's 90), so that other work on this machine does not delay its STATEs
+    with plant_process("--key", KEY, "--rt-priority", "70") as (plant, ports, plant_log), \
+            machine_stalls(40, tmp) as stalls:
+        t0 = time.monotonic()
         r = subprocess.run([*CONTROLLER, "--plant", f"127.0.0.1:{ports['session_port']}", "--mode", "hrt",
                             "--scenario", "level-hold", "--key", KEY, "--duration", "10", "--stall-at", "2.0",
-                            "--stall-ms", "60"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+                            "--stall-ms", "60", "--out", str(tmp / f"hrt{attempt}")],
+                           cwd=ROOT, capture_output=True, text=True, timeout=120)
         time.sleep(0.3)
         stats = stop_with_stats(plant)
-    s = _summary(r.stdout)
-    assert r.returncode == 1 and s["hrt_fault"], s
-    assert "HRT deadline miss" in s["error"]
+        found = stalls()
+    return _summary(r.stdout), r.returncode, stats, plant_log.read_text(), found, t0
+
+
+def test_hrt_forced_deadline_miss_puts_both_sides_in_safe_state(tmp_path):
+    """HRT, a 60 ms stall injected into one controller tick: the plant goes to safe hold
+    (deadline_miss) and the controller sends STOP and stops commanding (protocol/SPEC.md 5).
+
+    HRT on this shared VM can also fault on a stall of the machine before the injected one;
+    such a run is repeated (at most twice) only if the stall probe saw a machine stall in it.
+    A fault before the injection with no machine stall seen fails the test (it was our bug
+    once: a busy wait at SCHED_FIFO after START starved the plant)."""
+    for attempt in range(3):
+        s, rc, stats, log_text, stalls, t0 = _hrt_run_with_stall(tmp_path, attempt)
+        fault = s["hrt_fault"] or ""
+        # the forced stall is in the first tick at plant time >= 2.0 s: the fault reports the
+        # time since the run's first tick, 2.0 s less the plant's clock at START (< 0.5 s)
+        injected = fault.startswith("long_compute at t=") and float(fault.split("t=")[1].split()[0]) >= 1.4
+        if injected:
+            break
+        misses = tmp_path / f"hrt{attempt}" / "misses.csv"
+        own = unexplained_misses(misses, stalls) if misses.exists() and fault else []
+        assert stalls and not own, f"HRT faulted before the injected stall, no machine stall explains it: " \
+                                   f"{s}, {own}, stalls {stalls[:5]}\n{log_text[-1500:]}"
+    else:
+        pytest.fail(f"3 HRT runs in a row disturbed by machine stalls: {stalls[:5]}")
+    assert rc == 1 and "HRT deadline miss" in s["error"], s
     # the plant is in its safe state whichever side saw the miss first (its own missed period,
     # or the controller's STOP; on a stall of this machine also its command timeout)
-    log_text = plant_log.read_text()
     assert (stats["safe_holds"] or "STOP from controller deadline_miss" in log_text), (stats, log_text[-1500:])
     first = s["sessions"][0]
     assert first["last_command_s"] <= first["ended_s"] and s["sim_time_s"] < 9.0
