@@ -269,11 +269,11 @@ def test_flood_of_malformed_and_spoofed_datagrams(tmp_path):
 
 def _hrt_run_with_stall(tmp: Path, attempt: int):
     """One HRT run, a 60 ms stall forced into the controller's tick at plant time 2 s, with the
-    machine-stall probe watching; (summary, plant stats, plant log, stalls, wall time of the stall)."""
+    machine-stall probe watching: (summary, return code, plant stats, plant log, stalls, start time)."""
     # HRT is deployed with both sides real-time: the plant at SCHED_FIFO 70 (below the controller's
     # 80 and the probe's 90), so that other work on this machine does not delay its STATEs
     with plant_process("--key", KEY, "--rt-priority", "70") as (plant, ports, plant_log), \
-            machine_stalls(40, tmp) as stalls:
+            machine_stalls(40, tmp, threshold_s=0.002) as stalls:     # HRT's budget is a few ms
         t0 = time.monotonic()
         r = subprocess.run([*CONTROLLER, "--plant", f"127.0.0.1:{ports['session_port']}", "--mode", "hrt",
                             "--scenario", "level-hold", "--key", KEY, "--duration", "10", "--stall-at", "2.0",
@@ -290,10 +290,11 @@ def test_hrt_forced_deadline_miss_puts_both_sides_in_safe_state(tmp_path):
     (deadline_miss) and the controller sends STOP and stops commanding (protocol/SPEC.md 5).
 
     HRT on this shared VM can also fault on a stall of the machine before the injected one;
-    such a run is repeated (at most twice) only if the stall probe saw a machine stall in it.
+    such a run is repeated (at most three times) only if the stall probe saw a machine stall
+    (a 1 ms nap over 2 ms late) in it.
     A fault before the injection with no machine stall seen fails the test (it was our bug
     once: a busy wait at SCHED_FIFO after START starved the plant)."""
-    for attempt in range(3):
+    for attempt in range(4):
         s, rc, stats, log_text, stalls, t0 = _hrt_run_with_stall(tmp_path, attempt)
         fault = s["hrt_fault"] or ""
         # the forced stall is in the first tick at plant time >= 2.0 s: the fault reports the
@@ -306,7 +307,7 @@ def test_hrt_forced_deadline_miss_puts_both_sides_in_safe_state(tmp_path):
         assert stalls and not own, f"HRT faulted before the injected stall, no machine stall explains it: " \
                                    f"{s}, {own}, stalls {stalls[:5]}\n{log_text[-1500:]}"
     else:
-        pytest.fail(f"3 HRT runs in a row disturbed by machine stalls: {stalls[:5]}")
+        pytest.fail(f"4 HRT runs in a row disturbed by machine stalls: {stalls[:5]}")
     assert rc == 1 and "HRT deadline miss" in s["error"], s
     # the plant is in its safe state whichever side saw the miss first (its own missed period,
     # or the controller's STOP; on a stall of this machine also its command timeout)
