@@ -109,7 +109,7 @@ def test_srt_100_hz_through_the_real_plant(tmp_path):
 
 def test_late_states_within_the_grace_are_used_not_counted_stale(tmp_path):
     """STATEs delayed 0-6 ms (proxy: state delay 3 ms, jitter 3 ms): with the default
-    [loop] late_state_grace_frac = 0.4 the loop waits for a late STATE and ticks on it; with
+    [loop] late_state_grace_frac = 0.55 the loop waits for a late STATE and ticks on it; with
     grace 0 the same link makes stale ticks. The rescued ticks are counted (late_states)."""
     def run(name, cfg):
         out = tmp_path / name
@@ -121,9 +121,9 @@ def test_late_states_within_the_grace_are_used_not_counted_stale(tmp_path):
         return json.loads((out / "summary.json").read_text())
     default = ROOT / "configs" / "controller.toml"
     text = default.read_text()
-    assert "late_state_grace_frac = 0.4" in text
+    assert "late_state_grace_frac = 0.55" in text
     nograce = tmp_path / "nograce.toml"
-    nograce.write_text(text.replace("late_state_grace_frac = 0.4", "late_state_grace_frac = 0.0"))
+    nograce.write_text(text.replace("late_state_grace_frac = 0.55", "late_state_grace_frac = 0.0"))
     with_grace, without = run("grace", default), run("nograce", nograce)
     stale = lambda s: s["miss_causes"].get("stale_state", 0)            # noqa: E731
     assert without["late_states"] == 0 and stale(without) >= 0.05 * without["ticks"], without["miss_causes"]
