@@ -205,7 +205,8 @@ CONTROLLER_SCHEMA = {
     "modifier": {"mode": "str", "rho_x_per_s": "float", "rho_y_per_s": "float", "rho_z_per_s": "float",
                  "rho_l_per_s": "float", "xi_x_bounds": "range", "xi_y_bounds": "range", "xi_z_bounds": "range",
                  "xi_l_bounds": "range", "xi_initial": "vec4", "plumb": "str",
-                 "damping_per_s": "float", "damping_leak_s": "float", "damping_limit_m": "float"},
+                 "damping_per_s": "float", "damping_leak_s": "float", "damping_limit_m": "float",
+                 "xy_law": "str", "gain_xy_per_m_s": "float"},
     "optimizer": {"kappa": "float", "i_max": "int", "delta_max_per_s": "vec4", "tolerance_m_per_s": "float"},
     "smc": {k: "vec7" for k in ("lambda", "k_alpha", "phi_alpha", "k_beta", "phi_beta")},
     "reference": {"omega": "float", "zeta": "float", "resume_blend_s": "float"},
@@ -230,7 +231,9 @@ def load_controller_config(path: str | Path | None = None) -> dict:
         raise _err(path, "[modifier] mode", f"expected off, static or selftune, got {out['modifier']['mode']!r}")
     if out["modifier"]["plumb"] not in ("tilt", "apparent"):
         raise _err(path, "[modifier] plumb", f"expected tilt or apparent, got {out['modifier']['plumb']!r}")
-    for key in ("damping_per_s", "damping_limit_m"):
+    if out["modifier"]["xy_law"] not in ("sign", "gradient"):
+        raise _err(path, "[modifier] xy_law", f"expected sign or gradient, got {out['modifier']['xy_law']!r}")
+    for key in ("damping_per_s", "damping_limit_m", "gain_xy_per_m_s"):
         if out["modifier"][key] < 0:
             raise _err(path, f"[modifier] {key}", "must be >= 0")
     if out["modifier"]["damping_leak_s"] <= 0:

@@ -206,13 +206,14 @@ def _nrt_rmse(tmp_path, modifier: str, scenario: str = "s1-nominal", config: Pat
 def test_anti_sway_on_scenario_1(tmp_path):
     """Issue 5 acceptance, s1-nominal (full sea state 6), NRT (deterministic lockstep):
     self-tuning cuts the x/y-average payload RMSE by >= 60% against no modifier (measured
-    76.0%, paper 73%), static by >= 50% (measured 76.2%), and self-tuning tracks z and the
-    cable length within 5 cm (measured 1.9 cm, 0.49 cm). Configuration: configs/controller.toml
-    (apparent plumb, sway damper, xi_x,y in [-0.5, 0.5])."""
+    78.4%, paper 73%), static lands between (measured 0.0556 m, self-tuning 0.0508, off
+    0.2352), and self-tuning tracks z and the cable length within 5 cm (measured 2.3 cm,
+    0.48 cm). Configuration: configs/controller.toml (apparent plumb, sway damper, xi_x,y in
+    [-0.5, 0.5], gradient xy law; with the paper's sign law self-tuning and static tie)."""
     off, static, tuned = (_nrt_rmse(tmp_path, m) for m in ("off", "static", "selftune"))
     xy = lambda r: (r["x"] + r["y"]) / 2
     assert xy(tuned) <= 0.40 * xy(off), (off, tuned)
-    assert xy(static) <= 0.50 * xy(off), (off, static)
+    assert xy(tuned) <= 0.97 * xy(static) and xy(static) <= 0.50 * xy(off), (off, static, tuned)
     assert tuned["z"] < 0.05 and tuned["l"] < 0.05, tuned
 
 

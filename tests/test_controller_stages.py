@@ -49,8 +49,8 @@ def test_modifier_off_static_and_the_papers_compensation():
 def test_selftune_steps_follow_eqs_75_to_78():
     # the gating, checked with App. E's literal bounds on ξx ([0.5, 1.5]); the default
     # configuration reads them as bounds on 1 + ξ (test below)
-    m = TrajectoryModifier.from_config(dict(CFG["modifier"], xi_x_bounds=[0.5, 1.5], xi_y_bounds=[0.5, 1.5]),
-                                       "selftune")
+    m = TrajectoryModifier.from_config(dict(CFG["modifier"], xi_x_bounds=[0.5, 1.5], xi_y_bounds=[0.5, 1.5],
+                                            xy_law="sign"), "selftune")
     dt = 0.01
     # ξx = 0 < ξx,min: an error on the same side as tan Θr may not decrease it ...
     m.update(dt, 0.02, 0.0, np.array([0.05, 0.0, 0.0, 0.0]))
@@ -71,10 +71,33 @@ def test_selftune_steps_follow_eqs_75_to_78():
 
 def test_default_bounds_let_xi_move_both_ways_from_zero():
     """Reading of App. E (configs/controller.toml): ξx, ξy ∈ [−0.5, 0.5], ξ(0) = 0 inside."""
-    m = TrajectoryModifier.from_config(CFG["modifier"], "selftune")
+    m = TrajectoryModifier.from_config(dict(CFG["modifier"], xy_law="sign"), "selftune")
     assert tuple(CFG["modifier"]["xi_x_bounds"]) == tuple(CFG["modifier"]["xi_y_bounds"]) == (-0.5, 0.5)
     m.update(0.01, 0.02, -0.02, np.array([0.05, 0.05, 0.0, 0.0]))      # x: same sign, y: opposite
     assert m.xi[0] == pytest.approx(-1e-4) and m.xi[1] == pytest.approx(1e-4)
+
+
+def test_gradient_xy_law_descends_e_squared_within_the_bounds():
+    """xy_law = "gradient" (default): ξx += −γ e_x tan Θr dt, ξy alike; same direction as the
+    sign law, size proportional to e·tilt, clipped to the bounds; ξz, ξl as eqs. (77)-(78)."""
+    assert CFG["modifier"]["xy_law"] == "gradient"
+    m = TrajectoryModifier.from_config(CFG["modifier"], "selftune")
+    g, dt = CFG["modifier"]["gain_xy_per_m_s"], 0.01
+    m.update(dt, 0.02, -0.02, np.array([0.05, 0.05, 0.0, 0.0]))
+    assert m.xi[0] == pytest.approx(-g * dt * 0.05 * math.tan(0.02))
+    assert m.xi[1] == pytest.approx(+g * dt * 0.05 * math.tan(0.02))
+    m.update(dt, 0.02, 0.0, np.array([0.0, 0.05, 0.0, 0.0]))           # no tilt or no error: no step
+    assert m.xi[1] == pytest.approx(+g * dt * 0.05 * math.tan(0.02))
+    for _ in range(10_000):                                           # a persistent error: ξx stops at its bound
+        m.update(dt, 0.1, 0.0, np.array([0.5, 0.0, 0.0, 0.0]))
+    assert m.xi[0] == CFG["modifier"]["xi_x_bounds"][0]
+    # e_x = l tan Θr Δξ for a quasi-static payload: the law drives ξ to the gain that cancels it
+    m.xi[:] = 0.0
+    l, xi_true = 5.0, -0.08
+    for k in range(20_000):
+        th = 0.05 * math.sin(0.6 * k * dt)
+        m.update(dt, th, 0.0, np.array([l * math.tan(th) * (m.xi[0] - xi_true), 0.0, 0.0, 0.0]))
+    assert m.xi[0] == pytest.approx(xi_true, abs=2e-3)
 
 
 def test_apparent_up_reduces_to_gravity_and_tilts_with_acceleration():
