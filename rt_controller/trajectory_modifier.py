@@ -23,8 +23,10 @@ e_z, e_l = desired − actual tip height and cable length (a heavier crane sags,
 Modes: ``off`` (x_dm = x_d ..., no anti-sway), ``static`` (ξ fixed at its initial value,
 eqs. (63)-(66)), ``selftune``.
 
-Two extensions of ours, both configuration ([modifier] in configs/controller.toml) and both
-off in the paper's setting (plumb = "tilt", damping_per_s = 0):
+Three changes of ours, all configuration ([modifier] in configs/controller.toml) and all
+off in the paper's setting (plumb = "tilt", damping_per_s = 0, xy_law = "sign"):
+- xy_law = "gradient": ξx, ξy by gradient descent on e² instead of the sign steps of
+  (75)-(76) (TrajectoryModifier.update; measured in configs/controller.toml);
 - plumb = "apparent": the tilt terms tan Θr, tan Φp and cos Θr cos Φp of (71)-(74) become the
   components u_x/u_z, u_y/u_z and u_z of the apparent-gravity direction u (gravity plus the
   ship's measured translational acceleration, kinematics.apparent_up), the direction the rope
