@@ -128,6 +128,7 @@ class Plant:
         self.last_cmd_wall = 0.0
         self.cmd_rtt_ns = 0
         self.fresh = False
+        self.integrated = False       # SRT/HRT: this period already integrated (integrate_on_command)
         self.nrt_resends = 0
         self._task: asyncio.Task | None = None
         self.build_twin({"ship": "level", "ship_seed": 0, "mass_scale": 1.0, "time_constant_scale": 1.0,
@@ -215,6 +216,7 @@ class Plant:
         self.twin.set_hold(True)
         self.start_seq = self._seq.value + 1
         self.last_cmd, self.fresh, self.nrt_resends = None, False, 0
+        self.integrated = False
         self.last_cmd_wall = time.monotonic()
         log.info("START (%s, state %.0f Hz, timeout %.3f s)", self.mode.value.upper(), 1 / self.period, self.timeout)
         self.send_state(new_step=True)
@@ -228,6 +230,7 @@ class Plant:
     def on_reset(self) -> None:
         self.running = False
         self.reset_twin()
+        self.integrated = False
         log.info("RESET to the initial configuration")
 
     def on_session_end(self, conn, why: str) -> None:
@@ -282,9 +285,21 @@ class Plant:
         self.twin.command(cmd.u)
         if self.mode is Mode.NRT:
             self.nrt_resends = 0
-            for _ in range(self.steps_per_state):
-                self.twin.step()
+            self.integrate()
             self.send_state(new_step=True)
+        elif (not self.integrated and cmd.echo_seq == self.last_state.seq
+              and self.twin.cfg["pacing"]["integrate_on_command"]):
+            # the command for the coming period is here: integrate it now, in the period's
+            # slack, and send the STATE at the boundary (SPEC.md section 5). The result is the
+            # same as integrating at the boundary; a later command in this period (a second
+            # answer to the same STATE) applies from the next period on.
+            self.integrate()
+            self.integrated = True
+
+    def integrate(self) -> None:
+        """One state period of physics on the command held now."""
+        for _ in range(self.steps_per_state):
+            self.twin.step()
 
     def send_state(self, new_step: bool) -> None:
         if self.dest is None or self.rx is None:
@@ -323,6 +338,7 @@ class Plant:
 
     # ------------------------------------------------------------------ pacing
     def _restart_pacer(self) -> None:
+        self.integrated = False
         if self._task is not None:
             self._task.cancel()
         self._task = asyncio.get_running_loop().create_task(self._pace())
@@ -352,22 +368,31 @@ class Plant:
             if now - nxt > period:                              # overrun: skip, do not burst
                 nxt += period * math.floor((now - nxt) / period)
             nxt += period
-            if self.dest is None:
-                continue
-            if self.mode is Mode.NRT:
-                self._nrt_watchdog(now)
-                continue
-            if self.running and not self.braked:
-                if not self.fresh:
-                    self.stats.late_periods += 1
-                    if self.mode is Mode.HRT:
-                        self.safe_hold("deadline_miss")
-            if self.running and now - self.last_cmd_wall > self.timeout:
-                self.safe_hold("command_timeout")
-            for _ in range(self.steps_per_state):
-                self.twin.step()
-            self.send_state(new_step=True)
-            self.fresh = False
+            self.period_boundary(now)
+
+    def period_boundary(self, now: float) -> None:
+        """The work of one period boundary at wall time ``now`` (s, CLOCK_MONOTONIC); the
+        pacer calls it, tests call it directly. SRT/HRT: count a period without a fresh
+        command (HRT: safe hold), time out, integrate the period unless the command
+        answering the newest STATE already did (integrate_on_command), send the STATE.
+        NRT: the command watchdog."""
+        if self.dest is None:
+            return
+        if self.mode is Mode.NRT:
+            self._nrt_watchdog(now)
+            return
+        if self.running and not self.braked:
+            if not self.fresh:
+                self.stats.late_periods += 1
+                if self.mode is Mode.HRT:
+                    self.safe_hold("deadline_miss")
+        if self.running and now - self.last_cmd_wall > self.timeout:
+            self.safe_hold("command_timeout")
+        if not self.integrated:                           # no answer to the newest STATE yet
+            self.integrate()
+        self.send_state(new_step=True)
+        self.fresh = False
+        self.integrated = False
 
     def drain(self) -> None:
         """Handle every datagram waiting on the data socket now (non-blocking)."""

@@ -166,6 +166,7 @@ class Controller:
         self._start_wall = 0.0
         self.phase: PhaseOffset | None = None
         self._align: list | None = None      # (recv_ns, t_sim) of each STATE while phase-aligning
+        self._spare: AntiSwayStack | None = None   # throwaway stack: warm-up, and kept warm while aligning
 
     # ---------------------------------------------------------------- I/O callbacks
     def on_datagram(self, data: bytes) -> None:
@@ -187,7 +188,7 @@ class Controller:
         sock = self._udp_sock
         while True:
             try:
-                data = sock.recv(2048, socket.MSG_DONTWAIT)
+                data = sock.recv(65536, socket.MSG_DONTWAIT)   # whole: an oversize datagram is counted as oversized
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
@@ -368,8 +369,14 @@ class Controller:
         SCHED_FIFO starved a plant sharing our CPU for 50-90 ms (measured)."""
         self._align = samples = []
         end = time.monotonic() + timeout_s
+        shadowed = len(samples)
         while len(samples) < n and time.monotonic() < end and not self.lost:
             await asyncio.sleep(0.002)
+            if len(samples) > shadowed and self._spare is not None and self.latest is not None:
+                # a throwaway step per STATE keeps the stack's code and data warm up to START: after
+                # the ~50 ms idle of aligning, the first live tick took 1.2-12.8 ms (15 runs; 0.5 hot)
+                shadowed = len(samples)
+                self._spare.step(self._measure(self.latest), 1.0 / self.opt.rate_hz)
         self._align = None
         return samples
 
@@ -397,7 +404,7 @@ class Controller:
         while self.latest is None and time.monotonic() < end:
             self._drain_udp()
             await asyncio.sleep(0.005)
-        spare = AntiSwayStack(self.model, self.cfg, self.opt.modifier, self.opt.trajectory_scale)
+        self._spare = spare = AntiSwayStack(self.model, self.cfg, self.opt.modifier, self.opt.trajectory_scale)
         if self.latest is not None:
             meas = self._measure(self.latest)
         else:                                  # a plant that does not stream in READY: the initial configuration

@@ -61,18 +61,21 @@ class ReferenceFilter:
         self.v = np.zeros_like(self.x)
         self.r_prev: np.ndarray | None = None    # set by the first input: no jerk impulse at a (re)start
         self._dt = None
-        self._cache: dict[float, tuple] = {}     # step length -> (Φ, Γ): one expm per distinct dt
+
+    # (ω, ζ, step length) -> (Φ, Γ): one expm per distinct step for all filters, so that the
+    # filter a (re)start builds does not pay an expm (~0.15 ms) in its first tick
+    _CACHE: dict[tuple[float, float, float], tuple] = {}
 
     def _matrices(self, dt: float) -> None:
-        cache = self._cache
-        if dt not in cache:
+        cache, key = self._CACHE, (self.w, self.z, dt)
+        if key not in cache:
             A = np.array([[0.0, 1.0], [-self.w**2, -2 * self.z * self.w]])
             B = np.array([0.0, self.w**2])
             big = np.zeros((3, 3))
             big[:2, :2], big[:2, 2] = A * dt, B * dt
             E = expm(big)
-            cache[dt] = (E[:2, :2], E[:2, 2])
-        self._Phi, self._Gam = cache[dt]
+            cache[key] = (E[:2, :2], E[:2, 2])
+        self._Phi, self._Gam = cache[key]
         self._dt = dt
 
     def step(self, r: np.ndarray, dt: float):

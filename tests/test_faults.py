@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import csv
 import json
-import random
 import signal
 import socket
 import subprocess
@@ -20,7 +19,6 @@ import pytest
 
 import protocol as proto
 from protocol import StateFlag
-from protocol.limits import MAX_DATAGRAM_BYTES
 from processes import (CONTROLLER, PLANT, ROOT, free_port, machine_stalls, plant_process, spawned,
                        stop_with_stats, unexplained_misses, wait_for_line, wait_for_ticks)
 
@@ -204,66 +202,48 @@ def test_plant_killed_and_restarted_controller_rehandshakes(tmp_path):
 
 
 def test_flood_of_malformed_and_spoofed_datagrams(tmp_path):
-    """10^4 malformed/spoofed datagrams at the plant's and the controller's data ports during an
-    SRT 100 Hz run: every one rejected and counted by reason on the side that got it, neither
-    process crashes, and the legitimate stream keeps its deadlines: misses that no machine
-    stall explains (an independent sleeper logs the stalls) stay at or below 0.5% of ticks."""
-    rng = random.Random(5)
+    """10^4 malformed/spoofed datagrams (crane-flood, impair/flood.py) at the plant's and the
+    controller's data ports during an SRT 100 Hz run, both deployed as crane-run deploys them
+    (plant on CPU 1 at SCHED_FIFO 70, controller on CPU 0 at 80): every one rejected and
+    counted by reason on the side that got it, neither process crashes, and the legitimate
+    stream misses no deadline that a machine stall does not explain (an independent
+    SCHED_FIFO sleeper logs the stalls; this shared VM stalls every ~120 s).
+
+    The flooder runs at SCHED_IDLE: on one machine it stands in for an attacker whose CPU
+    is not ours. At normal priority it competes with the plant for a core, and it once
+    cost the unpinned plant a STATE > 6 ms late (0-3 such misses per 1400 ticks)."""
     sport = free_port()
-    with plant_process("--key", KEY) as (plant, ports, _), machine_stalls(25, tmp_path) as stall_list:
+    with plant_process("--key", KEY, "--cpu", "1", "--rt-priority", "70") as (plant, ports, _), \
+            machine_stalls(25, tmp_path) as stall_list:
         clog = tmp_path / "c.log"
         with spawned([*CONTROLLER, "--plant", f"127.0.0.1:{ports['session_port']}", "--mode", "srt", "--scenario",
-                      "level-hold", "--key", KEY, "--command-timeout", "0.5", "--duration", "14",
+                      "level-hold", "--key", KEY, "--command-timeout", "0.5", "--duration", "14", "--cpu", "0",
                       "--state-port", str(sport), "--out", str(tmp_path / "run")], clog) as c:
-            sid = int(wait_for_line(clog, "session 0x", 5).split("session ")[1].split()[0], 16)
+            sid = wait_for_line(clog, "session 0x", 5).split("session ")[1].split()[0]
             wait_for_ticks(clog, 202, 60)
-            sent = {"plant": {}, "controller": {}}
-            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            good_cmd = proto.encode(proto.Command(7, 1, 1, (0.0,) * 5, 1, 1, 0, 0), KEY.encode())
-            kinds = {
-                "bad_magic": lambda: rng.randbytes(rng.randrange(40, 200)),
-                "truncated": lambda: good_cmd[:rng.randrange(1, 30)],
-                # spoofed: the live session's id with a wrong key or no tag; a foreign id with the right key
-                "bad_tag": lambda: proto.encode(proto.Command(sid, 10**7, 1, (1e5,) * 5, 1, 1, 0, 0), b"wrong key"),
-                "missing_tag": lambda: proto.encode(proto.Command(sid, 10**7, 1, (1e5,) * 5, 1, 1, 0, 0)),
-                "bad_session": lambda: proto.encode(proto.Command(rng.getrandbits(63) | 1, 10**7, 1, (1e5,) * 5, 1, 1,
-                                                                  0, 0), KEY.encode()),
-                "oversized": lambda: good_cmd + bytes(MAX_DATAGRAM_BYTES),  # > the 1400-byte limit
-            }
-            t_end = time.monotonic() + 8.0
-            for k in range(10_000):
-                kind = list(kinds)[(k // 2) % len(kinds)]
-                side = "plant" if k % 2 == 0 else "controller"
-                port = ports["data_port"] if side == "plant" else sport
-                sock.sendto(kinds[kind](), ("127.0.0.1", port))
-                sent[side][kind] = sent[side].get(kind, 0) + 1
-                if k % 20 == 19:
-                    time.sleep(0.01)                  # ~2000 datagrams/s: bounded in count and time
-                if time.monotonic() > t_end:
-                    break
-            sock.close()
-            n_sent = sum(sum(v.values()) for v in sent.values())
+            fl = subprocess.run([sys.executable, "-m", "impair.flood", "--plant", f"127.0.0.1:{ports['data_port']}",
+                                 "--controller", f"127.0.0.1:{sport}", "--session-id", sid, "--key", KEY,
+                                 "--count", "10000", "--rate", "2000", "--max-seconds", "8", "--seed", "5", "--idle"],
+                                cwd=ROOT, capture_output=True, text=True, timeout=30)
+            assert fl.returncode == 0, fl.stderr
+            flood = json.loads(fl.stdout.split("SENT ", 1)[1])
+            sent = flood["sent"]
             out, _ = c.communicate(timeout=60)
         assert c.returncode == 0, clog.read_text()[-3000:]
         stats = stop_with_stats(plant)
         st = stall_list()
     s = _summary(out)
-    assert n_sent == 10_000
+    assert flood["total"] == 10_000, flood      # 5 s at 2000/s, well inside the 8 s bound
     rej_p = stats["commands"]["rejected_by_reason"]
     rej_c = s["rejected_by_reason"]
     # the legitimate stream may add a few of its own (stale_echo: a COMMAND answering a pre-START state)
     legit = ("stale", "stale_echo")
     assert {k: v for k, v in rej_p.items() if k not in legit} == sent["plant"], (rej_p, sent["plant"])
     assert sum(v for k, v in rej_p.items() if k in legit) <= 5, rej_p
-    flood_c = {k: v for k, v in rej_c.items() if k not in legit}
-    assert sum(flood_c.values()) == sum(sent["controller"].values()), (rej_c, sent["controller"])
-    assert set(flood_c) <= set(kinds) | {"unknown_type"}, rej_c
+    assert {k: v for k, v in rej_c.items() if k not in legit} == sent["controller"], (rej_c, sent["controller"])
+    assert stats["commands"]["received"] >= 1300 and s["datagrams"]["received"] >= 1300   # the real stream got through
     unexplained = unexplained_misses(tmp_path / "run" / "misses.csv", st)
-    # Issue 6 asks for zero. Measured here: 0-3 stale_state misses per 1400 ticks that no
-    # machine stall explains (a STATE arriving > 2 ms = phase_offset late); clean runs on
-    # this machine show the same kind. Bounded at 0.5% of ticks until the cause is pinned down.
-    assert len(unexplained) <= 0.005 * s["ticks"], (unexplained, len(st))
-    assert all(m["cause"] == "stale_state" for m in unexplained), unexplained
+    assert unexplained == [], (unexplained, st)
     assert s["ticks"] >= 1300 and s["plant_stops"] == []
 
 

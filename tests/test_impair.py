@@ -1,9 +1,16 @@
-"""The impairment spec and the sans-I/O impairer (issue 6): parsing, errors, statistics, seeding."""
+"""The impairment spec and the sans-I/O impairer (issue 6): parsing, errors, statistics, seeding;
+the hostile-datagram generator and flood of crane-flood."""
 from __future__ import annotations
+
+import socket
+import subprocess
+import sys
 
 import pytest
 
+import protocol as proto
 from impair import Impairer, ImpairSpecError, parse
+from processes import ROOT
 
 
 def test_parse_the_issue_example():
@@ -114,3 +121,62 @@ def test_proxy_process_keeps_the_delay(tmp_path):
     assert lat[3] >= 0.00095 and lat[int(0.95 * len(lat))] <= 0.0034, (lat[3], lat[int(0.95 * len(lat))])
     stats = json.loads(out.split("STATS ", 1)[1])
     assert stats["cmd"]["in"] == 300 and stats["cmd"]["out"] == 300
+
+
+# ---------------------------------------------------------------- crane-flood (impair/flood.py)
+
+def test_every_hostile_kind_is_rejected_under_its_own_reason():
+    """Each kind crane-flood makes is refused by a receiver of the live session, with the
+    Reason it is named after, against a plant (COMMAND stream) and a controller (STATE stream)."""
+    from protocol.datachannel import DataReceiver
+    from protocol.models import MODELS
+    from impair.flood import KINDS, HostileDatagrams
+    key, sid = b"flood-test-key", 0x5EED1
+    gen = HostileDatagrams(sid, key, dof=7, seed=3)
+    for target, expect in (("plant", proto.Command), ("controller", proto.State)):
+        rx = DataReceiver(expect, MODELS["kbc7"], sid, key)
+        for kind in KINDS:
+            for _ in range(50):
+                assert rx.receive(gen.make(kind, target)) is None, (target, kind)
+        assert dict(rx.stats.rejected) == {k: 50 for k in KINDS}, (target, rx.stats.rejected)
+        # the spoofed kinds are well formed otherwise: with the right key and session they would pass
+        ok = HostileDatagrams(sid, key, dof=7)._message(target, sid)
+        assert rx.receive(proto.encode(ok, key)) is not None
+
+
+def test_flood_is_bounded_in_count_and_reaches_its_targets():
+    from impair.flood import HostileDatagrams, flood
+    socks = {}
+    for name in ("plant", "controller"):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        s.settimeout(0.5)
+        socks[name] = s
+    try:
+        res = flood(HostileDatagrams(7, b"k"), {n: s.getsockname() for n, s in socks.items()}, 300, 20000.0, 5.0)
+        assert res["total"] == 300 and sum(sum(v.values()) for v in res["sent"].values()) == 300
+        assert res["sent"]["plant"] == res["sent"]["controller"] == {k: 25 for k in res["sent"]["plant"]}
+        for name, s in socks.items():
+            got = 0
+            try:
+                while got < 150:
+                    s.recv(65536)
+                    got += 1
+            except socket.timeout:
+                pass
+            assert got == 150, name
+    finally:
+        for s in socks.values():
+            s.close()
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--plant", "10.1.2.3:5000"], "not loopback"),
+    (["--plant", "127.0.0.1:5000", "--kinds", "bad_magic,nonsense"], "unknown kind 'nonsense'"),
+    ([], "give --plant and/or --controller"),
+])
+def test_flood_cli_refuses_what_it_should(args, says):
+    r = subprocess.run([sys.executable, "-m", "impair.flood", "--session-id", "0x1", "--key", "k", *args],
+                       cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and says in r.stderr, r.stderr

@@ -1,6 +1,7 @@
 """The plant process (issue 4): conformance, safe hold in SRT and HRT, sessions, config errors, NRT pace."""
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 import time
@@ -137,3 +138,82 @@ def test_nrt_runs_faster_than_real_time(hold_u):
         finally:
             c.close()
     assert st is not None and st.t >= 10.0 and wall < 5.0, (wall, st)
+
+
+class _Wire:
+    """Stands in for the plant's UDP transport: records what it sends."""
+
+    def __init__(self) -> None:
+        self.sent: list[bytes] = []
+
+    def sendto(self, data, dest) -> None:
+        self.sent.append(data)
+
+    def get_extra_info(self, name):
+        return ("127.0.0.1", 0)
+
+
+def _srt_plant(integrate_on_command: bool):
+    """An SRT session on an in-process Plant (no sockets, no pacer): START sent, STATE 1 out."""
+    from plant_server.server import Plant
+    from protocol.models import MODELS
+    from plant_server.config import CONFIGS
+    plant = Plant(CONFIGS / "crane" / "kbc7.toml", CONFIGS / "plant.toml", KEY.encode(), "127.0.0.1")
+    plant.twin.cfg["pacing"]["integrate_on_command"] = integrate_on_command
+    plant.udp, plant.dest = _Wire(), ("127.0.0.1", 9)
+    plant.rx = p.DataReceiver(p.Command, MODELS["kbc7"], 0x77, KEY.encode())
+    plant.mode, plant.period, plant.timeout = p.Mode.SRT, 0.01, 10.0
+    plant.on_start()
+    return plant
+
+
+def test_integrate_on_command_is_the_boundary_integration_done_early(hold_u):
+    """[pacing] integrate_on_command: the COMMAND answering the newest STATE integrates the
+    period at once, and the boundary only sends; the states are bit-identical to integrating
+    at the boundary, including a late command (answering an older STATE: applied at the
+    boundary, not early, so that this period's answer can still come and win) and a missing
+    one (the last is held). A second answer to one STATE
+    applies from the next period on, as if it had arrived after the boundary (SPEC.md 5)."""
+    early, late = _srt_plant(True), _srt_plant(False)
+    seq = p.SequenceCounter()
+    t_ahead = []
+
+    def send(plant, which, u, n):
+        st = plant.last_state
+        echo = st.seq if which == "new" else st.seq - 1
+        plant.on_datagram(p.encode(p.Command(0x77, n, time.monotonic_ns(), u, echo, st.send_time_ns, 0, 0),
+                                   KEY.encode()))
+
+    for k in range(40):
+        u = tuple(hold_u * (1.0 + 0.02 * math.sin(0.3 * k)))
+        second = None
+        if k % 7 == 3:
+            cmds = []                                     # no command this period: the last is held
+        elif k % 7 == 5:
+            cmds = [("old", u)]                           # late: answers the STATE before the newest
+        elif k % 13 == 9:
+            cmds = [("old", tuple(1.1 * np.array(u))), ("new", u)]   # last period's, late, then this one's
+        else:
+            cmds = [("new", u)]
+            if k % 11 == 6:
+                second = tuple(0.9 * np.array(u))         # a second answer to the same STATE
+        for which, uu in cmds:
+            n = seq.next()
+            send(early, which, uu, n)
+            send(late, which, uu, n)
+        if second is not None:
+            n2 = seq.next()
+            send(early, "new", second, n2)                # before the boundary, after the integration
+        t_ahead.append(early.twin.t - late.twin.t)        # early has integrated iff it had a new answer
+        now = time.monotonic()
+        for plant in (early, late):
+            plant.period_boundary(now)
+        if second is not None:
+            send(late, "old", second, n2)                 # the same command, after the boundary
+        a, b = early.last_state, late.last_state
+        assert a.t == b.t and a.q == b.q and a.qd == b.qd and a.f_applied == b.f_applied, k
+    assert max(t_ahead) == pytest.approx(0.01) and min(t_ahead) == 0.0
+    assert sum(dt > 0 for dt in t_ahead) == sum(1 for k in range(40) if k % 7 not in (3, 5))
+    assert early.stats.late_periods == late.stats.late_periods > 0
+    for plant in (early, late):
+        plant.twin.close()
