@@ -16,6 +16,8 @@ import signal
 import sys
 from pathlib import Path
 
+from protocol.limits import MAX_COPIES
+
 from .config import CONFIGS, PlantConfigError
 from .server import Plant, serve
 
@@ -34,6 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gui", action="store_true", help="pybullet GUI window to watch the run")
     ap.add_argument("--cpu", type=int, help="pin the plant to this CPU")
     ap.add_argument("--rt-priority", type=int, help="SCHED_FIFO priority (below the controller's)")
+    ap.add_argument("--copies", type=int, help="send each STATE this many times (default: [pacing] state_copies)")
     ap.add_argument("--log-level", default="INFO")
     args = ap.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
@@ -65,6 +68,11 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger("crane-plant").warning("uvloop not available: using asyncio's default loop")
     try:
         plant = Plant(Path(args.crane), Path(args.plant_config), key, args.host, Path(args.scenario_dir), args.gui)
+        copies = args.copies if args.copies is not None else plant.twin.cfg["pacing"]["state_copies"]
+        if not 1 <= copies <= MAX_COPIES:
+            raise PlantConfigError(f"{'--copies' if args.copies is not None else args.plant_config + ': [pacing] state_copies'}"
+                                   f" {copies}: expected 1..{MAX_COPIES} (protocol/limits.py MAX_COPIES)")
+        plant.copies = copies
     except PlantConfigError as exc:
         print(f"crane-plant: {exc}", file=sys.stderr)
         return 2

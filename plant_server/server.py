@@ -130,6 +130,7 @@ class Plant:
         self.fresh = False
         self.integrated = False       # SRT/HRT: this period already integrated (integrate_on_command)
         self.nrt_resends = 0
+        self.copies: int | None = None  # STATE copies (None: [pacing] state_copies)
         self._task: asyncio.Task | None = None
         self.build_twin({"ship": "level", "ship_seed": 0, "mass_scale": 1.0, "time_constant_scale": 1.0,
                          "pulse_force_deck": (0.0, 0.0, 0.0), "pulse_start_s": math.inf, "pulse_duration_s": 0.0})
@@ -331,7 +332,9 @@ class Plant:
             self.pending.add(msg.seq)
         self.last_state = msg
         try:
-            self.udp.sendto(proto.encode(msg, self.key), self.dest)
+            data = proto.encode(msg, self.key)
+            for _ in range(self.copies or self.twin.cfg["pacing"]["state_copies"]):
+                self.udp.sendto(data, self.dest)     # byte-identical: the controller drops the repeats
             self.stats.states_sent += 1
         except (OSError, proto.ProtocolError) as exc:
             log.error("could not send STATE: %s", exc)

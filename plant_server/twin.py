@@ -37,7 +37,7 @@ PLANT_SCHEMA = {
                 "stop_margin_m": "float", "stop_force_n": "float"},
     "rope": {"stiffness_n_per_m": "float", "damping_ratio": "float", "relinearise_hz": "float", "belt_hz": "float"},
     "servo": {"position_gain": "float", "velocity_gain": "float", "max_force": "float"},
-    "pacing": {"spin_margin_s": "float", "fine_spin_s": "float", "integrate_on_command": "bool"},
+    "pacing": {"spin_margin_s": "float", "fine_spin_s": "float", "integrate_on_command": "bool", "state_copies": "int"},
     "safety": {"hold_gain": "float", "hold_max_force": "float"},
 }
 _GEOMETRY_KEYS = ("l0 l1 l2 l4 lb1_x lb1_z lb4_x lb4_y lc1_x lc1_y lc3_x lc3_y lb2 lc2 lcog0_x lcog0_y lcog1_x "

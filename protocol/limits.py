@@ -39,6 +39,11 @@ least half the hash length); enough against forgery for a control link."""
 MAX_RATE_HZ = 10000.0
 """Highest rate a peer may announce; the controller is built for 1 kHz."""
 
+MAX_COPIES = 4
+"""A sender MAY send each datagram up to this many times, back to back and byte-identical
+(SPEC.md section 5, "Redundant copies"): against independent loss p, k copies lose a
+datagram with p^k (5%: 0.25% with 2); more copies only burn bandwidth."""
+
 NRT_ATTEMPTS = 8
 """NRT: sends of one STATE (the first and its re-sends, one every command_timeout_s / 8)
 before the command timeout puts the plant in safe hold. With 5% loss each way an exchange

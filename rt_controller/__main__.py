@@ -16,6 +16,8 @@ import sys
 import tomllib
 from pathlib import Path
 
+from protocol.limits import MAX_COPIES
+
 from .controller import Controller, RunOptions
 from .params import ConfigError, default_config_path
 
@@ -68,12 +70,15 @@ def main(argv: list[str] | None = None) -> int:
                     help="ask the plant to send STATE to this port (a proxy's) instead of --state-port")
     ap.add_argument("--recover", type=float, default=0.0, metavar="S",
                     help="after a plant safe hold START again; after losing the plant re-handshake for up to S s")
+    ap.add_argument("--copies", type=int, help="send each COMMAND this many times (default: [loop] command_copies)")
     ap.add_argument("--config", type=Path, help="controller configuration (default: configs/controller.toml)")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--stall-at", type=float, help=argparse.SUPPRESS)
     ap.add_argument("--stall-ms", type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument("--log-level", default="INFO")
     a = ap.parse_args(argv)
+    if a.copies is not None and not 1 <= a.copies <= MAX_COPIES:
+        ap.error(f"--copies {a.copies}: expected 1..{MAX_COPIES} (protocol/limits.py MAX_COPIES)")
     logging.basicConfig(level=a.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
@@ -87,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
                      out=a.out, trajectory_scale=sc["scale"], stall_at_s=a.stall_at, stall_ms=a.stall_ms,
                      command_timeout_s=a.command_timeout, controller_config=a.config, state_port=a.state_port,
                      command_addr=a.command_addr, announce_state_port=a.announce_state_port, recover_s=a.recover,
-                     rmse_window=sc["window"])
+                     rmse_window=sc["window"], copies=a.copies)
     try:
         import uvloop
         uvloop.install()

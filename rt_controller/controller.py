@@ -67,6 +67,7 @@ class RunOptions:
     trajectory_scale: float | None = None
     stall_at_s: float | None = None          # test hook: block one tick this long (forced deadline miss)
     stall_ms: float = 0.0
+    copies: int | None = None                # COMMAND copies (None: [loop] command_copies)
 
 
 def realtime_knobs(priority: int, cpu: int | None) -> dict:
@@ -149,6 +150,7 @@ class Controller:
         self.finished = False
         self.loop_cfg = self.cfg["loop"]                # spin margin, phase offset, priority, stream timeout
         self.state_timeout_ticks = self.loop_cfg["state_timeout_periods"]
+        self.copies = opt.copies if opt.copies is not None else self.loop_cfg["command_copies"]  # (checked)
         self.t_sim0: float | None = None   # plant time of the run's first tick: durations and logs count from it
         self.diag_counts: dict = {}
         self._diag_last: dict = {}
@@ -494,10 +496,7 @@ class Controller:
             flags |= CommandFlag.DEADLINE_MISSED
         cmd = proto.Command(self.rx.session_id, self.seq.next(), time.monotonic_ns(), tuple(float(x) for x in uc),
                             st.seq, st.send_time_ns, self.latest_recv_ns, int(flags))
-        self._udp.sendto(proto.encode(cmd, self.opt.key), self._plant_data)
-        self.stats.commands_sent += 1
-        self.sessions[-1]["commands"] += 1
-        self.last_cmd_wall = time.monotonic()
+        self._send_command(cmd)
         self.last_cmd_u = uc
         compute_us = (t1 - t0) / 1e3
         self._diagnose(late_us, compute_us, st.t)
@@ -519,9 +518,15 @@ class Controller:
         costs wall time only, and the run stays bit-identical to a clean one."""
         cmd = proto.Command(self.rx.session_id, self.seq.next(), time.monotonic_ns(),
                             tuple(float(x) for x in self.last_cmd_u), st.seq, st.send_time_ns, self.latest_recv_ns, 0)
-        self._udp.sendto(proto.encode(cmd, self.opt.key), self._plant_data)
-        self.stats.commands_sent += 1
+        self._send_command(cmd)
         self.stats.replayed += 1
+
+    def _send_command(self, cmd: proto.Command) -> None:
+        """One COMMAND, ``copies`` times back to back, byte-identical (the plant drops the repeats)."""
+        data = proto.encode(cmd, self.opt.key)
+        for _ in range(self.copies):
+            self._udp.sendto(data, self._plant_data)
+        self.stats.commands_sent += 1
         self.sessions[-1]["commands"] += 1
         self.last_cmd_wall = time.monotonic()
 
@@ -692,6 +697,7 @@ class Controller:
             "mode": self.opt.mode, "rate_hz": self.opt.rate_hz, "ticks": self.stats.ticks,
             "deadline_misses": self.stats.deadline_misses, "miss_causes": dict(self.stats.miss_causes),
             "skipped_cycles": self.stats.skipped_cycles, "replayed_commands": self.stats.replayed,
+            "command_copies": self.copies,
             "late_states": self.stats.late_states,
             "nonfinite_suppressed": self.stats.nonfinite,
             "clamped_commands": self.stats.clamped, "wall_s": wall_s,

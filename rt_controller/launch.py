@@ -81,11 +81,14 @@ class Launcher:
     def start_controller(self, args: list[str]) -> subprocess.Popen:
         return self._start("controller", [sys.executable, "-m", "rt_controller", *args])
 
-    def start_run(self, key: str, controller_args: list[str], pin: bool, impair: str | None) -> subprocess.Popen:
+    def start_run(self, key: str, controller_args: list[str], pin: bool, impair: str | None,
+                  copies: int | None = None) -> subprocess.Popen:
         """Plant (CPU 1, SCHED_FIFO 70 if ``pin``), the impairment proxy if ``impair``, then the
-        controller (CPU 0) on ``controller_args`` plus the plant address, key and proxy ports."""
-        ports = self.start_plant(key, ["--cpu", "1", "--rt-priority", "70"] if pin else [])
-        cmd = ["--plant", f"127.0.0.1:{ports['session_port']}", "--key", key, *controller_args]
+        controller (CPU 0) on ``controller_args`` plus the plant address, key and proxy ports;
+        ``copies``: both send each datagram that many times (default: their configs)."""
+        dup = ["--copies", str(copies)] if copies is not None else []
+        ports = self.start_plant(key, (["--cpu", "1", "--rt-priority", "70"] if pin else []) + dup)
+        cmd = ["--plant", f"127.0.0.1:{ports['session_port']}", "--key", key, *controller_args, *dup]
         if impair:
             state_port = free_udp_port()
             px = self.start_proxy(impair, ports["data_port"], state_port)

@@ -25,6 +25,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from protocol.limits import MAX_COPIES
+
 
 class ConfigError(ValueError):
     """A configuration file is unusable; the message names file, key and expectation."""
@@ -214,7 +216,7 @@ CONTROLLER_SCHEMA = {
              "phase_offset_adaptive": "bool", "phase_margin_s": "float", "rt_priority": "int",
              "state_timeout_periods": "int", "recover_wait_s": "float", "start_timeout_s": "float",
              "nonfinite_stop_ticks": "int", "late_state_grace_frac": "float",
-             "align_states": "int"},
+             "align_states": "int", "command_copies": "int"},
     "diagnostics": {k: "float" for k in ("warn_lateness_us", "error_lateness_us", "warn_compute_us", "error_compute_us")},
 }
 
@@ -240,6 +242,8 @@ def load_controller_config(path: str | Path | None = None) -> dict:
         raise _err(path, "[modifier] damping_leak_s", "must be > 0 s")
     if out["optimizer"]["i_max"] < 1:
         raise _err(path, "[optimizer] i_max", "must be >= 1")
+    if not 1 <= out["loop"]["command_copies"] <= MAX_COPIES:
+        raise _err(path, "[loop] command_copies", f"expected 1..{MAX_COPIES} (protocol/limits.py MAX_COPIES)")
     return out
 
 

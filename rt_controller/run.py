@@ -21,6 +21,8 @@ import sys
 import time
 from pathlib import Path
 
+from protocol.limits import MAX_COPIES
+
 from .launch import Launcher, impair_spec_error
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -94,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--impair", metavar="SPEC", help='UDP impairment proxy, e.g. "loss=5%%,delay=2ms,jitter=1ms" '
                     "(impair/spec.py)")
+    ap.add_argument("--copies", type=int, metavar="N", help="plant and controller send each datagram N times "
+                    "(1..4, back to back; against loss: SPEC.md 5)")
     ap.add_argument("--recover", type=float, metavar="S", help="controller --recover S (safe hold / plant loss)")
     ap.add_argument("--controller-config", type=Path, help="controller TOML (default: configs/controller.toml)")
     a = ap.parse_args(argv)
@@ -107,6 +111,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if (err := impair_spec_error(a.impair)) is not None:
         print(f"crane-run: {err}", file=sys.stderr)
+        return 2
+    if a.copies is not None and not 1 <= a.copies <= MAX_COPIES:
+        print(f"crane-run: --copies {a.copies}: expected 1..{MAX_COPIES} (protocol/limits.py MAX_COPIES)", file=sys.stderr)
         return 2
     ctrl_cfg = (a.controller_config or CONFIGS / "controller.toml").resolve()
     if not ctrl_cfg.exists():
@@ -134,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
             cmd += ["--duration", str(a.duration)]
         if a.recover:
             cmd += ["--recover", str(a.recover)]
-        ctrl = L.start_run(key, cmd, pin, a.impair)
+        ctrl = L.start_run(key, cmd, pin, a.impair, a.copies)
         (out / "pids.json").write_text(json.dumps(L.pids()))
         started = time.monotonic()
         tty = sys.stderr.isatty()

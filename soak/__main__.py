@@ -47,6 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=100.0)
     ap.add_argument("--scenario", default="s1-nominal")
     ap.add_argument("--impair", metavar="SPEC", help="UDP impairment proxy spec (impair/spec.py)")
+    ap.add_argument("--copies", type=int, metavar="N", help="plant and controller send each datagram N times")
     ap.add_argument("--command-timeout", type=float, default=0.5, help="plant safe-hold timeout (s)")
     ap.add_argument("--stall-threshold", type=float, default=0.004,
                     help="stall probe: a 1 ms nap overrunning by more than this (s) is a machine stall")
@@ -74,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         ctrl = L.start_run(key, ["--mode", "srt", "--rate", str(a.rate), "--scenario", a.scenario,
                                  "--out", str(out / "run"), "--duration", str(a.duration),
-                                 "--command-timeout", str(a.command_timeout)], pin, a.impair)
+                                 "--command-timeout", str(a.command_timeout)], pin, a.impair, a.copies)
         # baselines for the same span: the echo pair and cyclictest (started with the controller)
         echo_srv = subprocess.Popen([sys.executable, "-m", "soak.udp_echo", "server"], cwd=ROOT,
                                     stdout=subprocess.PIPE, text=True, env=env)

@@ -72,7 +72,8 @@ def test_impaired_link_nrt_tracks_as_the_clean_run(tmp_path, crane_model):
 def test_impaired_link_still_tracks(tmp_path, crane_model):
     """5% loss, 2 ms +- 1 ms delay, 1% duplication and reordering (both directions), SRT
     s1-nominal for 30 s: payload x, y RMSE within 2x the clean run's (z, l: see below), never a
-    non-finite or out-of-limit command, and the impairments really happened and were counted."""
+    non-finite or out-of-limit command, and the impairments really happened and were counted;
+    with 2 redundant copies of every datagram, x, y, z and l all within 2x."""
     base = ["--scenario", "s1-nominal", "--mode", "srt", "--duration", "30"]
     r0, clean, _ = _run(tmp_path, "clean", *base)
     assert r0.returncode == 0, r0.stdout + r0.stderr
@@ -101,6 +102,17 @@ def test_impaired_link_still_tracks(tmp_path, crane_model):
     pc = imp["plant"]["commands"]                 # and the plant the COMMAND stream's
     assert pc["lost"] > 0 and pc["duplicated"] > 0, pc
     assert imp["nonfinite_suppressed"] == 0
+    # with 2 redundant copies each way (SPEC.md 5, --copies 2) a datagram is lost with ~0.25%,
+    # and issue 6's 2x holds on every coordinate and the cable length too (measured: misses
+    # 176 -> 10, late periods at the plant 370 -> 25 per 3000; l 4.6x -> 1.7x clean)
+    r2, cp, out2 = _run(tmp_path, "copies", *base, "--impair", spec, "--copies", "2")
+    assert r2.returncode == 0, r2.stdout + r2.stderr
+    for k in "xyzl":
+        assert cp["rmse_m"][k] <= 2.0 * clean["rmse_m"][k], (k, clean["rmse_m"], cp["rmse_m"])
+    assert cp["command_copies"] == 2 and cp["plant"]["commands"]["duplicated"] > 0.9 * cp["ticks"], cp["plant"]
+    assert cp["deadline_misses"] < imp["deadline_misses"] / 3, (cp["deadline_misses"], imp["deadline_misses"])
+    u2, _ = _commands(out2)
+    assert np.all(np.isfinite(u2)) and np.all(np.abs(u2) <= lim + 1e-6) and cp["nonfinite_suppressed"] == 0
 
 
 def test_command_blackout_safe_hold_then_new_start(tmp_path):

@@ -217,3 +217,33 @@ def test_integrate_on_command_is_the_boundary_integration_done_early(hold_u):
     assert early.stats.late_periods == late.stats.late_periods > 0
     for plant in (early, late):
         plant.twin.close()
+
+
+def test_state_copies_are_byte_identical_and_dropped_as_repeats():
+    """[pacing] state_copies / --copies (SPEC.md 5 "Redundant copies"): each STATE goes out that
+    many times, byte-identical; a receiver takes the first and counts the rest as duplicates."""
+    from protocol.models import MODELS
+    plant = _srt_plant(True)
+    try:
+        plant.copies = 2
+        plant.udp.sent.clear()
+        for _ in range(5):
+            plant.period_boundary(time.monotonic())
+        sent = plant.udp.sent
+        assert len(sent) == 10 and all(sent[2 * k] == sent[2 * k + 1] for k in range(5))
+        assert len(set(sent)) == 5
+        rx = p.DataReceiver(p.State, MODELS["kbc7"], 0x77, KEY.encode())
+        got = [rx.receive(d) for d in sent]
+        assert [g is not None for g in got] == [True, False] * 5
+        assert rx.stats.duplicated == 5 and rx.stats.lost == 0
+    finally:
+        plant.twin.close()
+
+
+def test_bad_copies_is_refused_with_the_limit():
+    r = subprocess.run([sys.executable, "-m", "plant_server", "--port", "0", "--data-port", "0", "--copies", "5"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--copies 5: expected 1..4" in r.stderr, r.stderr[-500:]
+    r = subprocess.run([sys.executable, "-m", "rt_controller", "--copies", "0"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2 and "--copies 0: expected 1..4" in r.stderr, r.stderr[-500:]
