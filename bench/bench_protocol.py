@@ -1,6 +1,7 @@
 """Protocol v1 benchmark (issue 2).
 
-1. encode/decode time of STATE and COMMAND (target <= 20 us each) and their sizes;
+1. encode/decode time of STATE and COMMAND (target <= 20 us each) and their sizes, and
+   the cost of rejecting each kind of hostile datagram crane-flood sends (impair/flood.py);
 2. loopback STATE->COMMAND round trip through our codec and receive checks, against
    a bare UDP echo of the same bytes, measured in the same run in interleaved blocks
    (target: codec adds <= 20% to the bare p50 and p99).
@@ -91,6 +92,17 @@ def main() -> None:
         res[f"decode_state_{kname}"] = pct(time_calls(lambda: p.decode(bs, key), a.n), f"decode STATE {kname}")
         res[f"encode_command_{kname}"] = pct(time_calls(lambda: p.encode(cmd, key), a.n), f"encode COMMAND {kname} ({len(bc)} B)")
         res[f"decode_command_{kname}"] = pct(time_calls(lambda: p.decode(bc, key), a.n), f"decode COMMAND {kname}")
+
+    from impair.flood import KINDS, HostileDatagrams
+    print("rejecting a hostile datagram (DataReceiver of a keyed session), us per datagram:")
+    gen = HostileDatagrams(0xC0FFEE, KEY, seed=1)
+    for target, expect in (("plant", p.Command), ("controller", p.State)):
+        rx = p.DataReceiver(expect, p.MODELS["kbc7"], 0xC0FFEE, KEY)
+        for kind in KINDS:
+            pool = [gen.make(kind, target) for _ in range(64)]
+            it = iter(range(10**9))
+            res[f"reject_{target}_{kind}"] = pct(time_calls(lambda: rx.receive(pool[next(it) % 64]), a.n // 4),
+                                                 f"{target} <- {kind}")
 
     q, proc_q = mp.Queue(), mp.Queue()
     proc = mp.Process(target=server, args=(q, KEY, proc_q), daemon=True)
