@@ -248,11 +248,12 @@ def test_flood_of_malformed_and_spoofed_datagrams(tmp_path):
     SCHED_FIFO sleeper per CPU logs the stalls).
 
     The flooder runs at SCHED_IDLE: on one machine it stands in for an attacker whose CPU
-    is not ours. A receiver rejects a hostile datagram in 3-5 us (the plant's drain per
-    period: p99 0.13 ms, max 0.23 ms under this flood). Measured here: zero unexplained
-    misses in 21 of 22 runs; the other had one stale STATE, after a 12 ms physics step of
-    the plant (p50 1.6 ms) while the controller's compute on the other CPU ran 4.5x its
-    p50 too: this VM running slow, below the probe's stall threshold. So a run with an
+    is not ours. A receiver rejects a hostile datagram in 2-6 us (bench/bench_protocol.py;
+    the plant's drain per period: p99 0.13 ms, max 0.23 ms under this flood). Measured
+    here: zero unexplained misses in 41 of 43 runs; the others had one stale STATE each,
+    one of them after a 12 ms physics step of the plant (p50 1.6 ms) while the
+    controller's compute on the other CPU ran 4.5x its p50 too: this VM running slow,
+    below the probe's stall threshold. So a run with an
     unexplained miss is repeated once; a flood that costs deadlines costs them every time."""
     for attempt in range(2):
         tmp = tmp_path / f"a{attempt}"
