@@ -34,8 +34,9 @@ import time
 import protocol as proto
 from protocol.limits import MAX_DATAGRAM_BYTES
 
+from .proxy import _hostport
+
 KINDS = ("bad_magic", "truncated", "oversized", "bad_tag", "missing_tag", "bad_session")
-TARGETS = ("plant", "controller")          # plant: expects COMMAND; controller: expects STATE
 
 
 class HostileDatagrams:
@@ -84,23 +85,25 @@ def flood(gen: HostileDatagrams, targets: dict[str, tuple[str, int]], count: int
     """Send ``count`` datagrams (at most ``max_s`` seconds) at ``rate_hz`` in bursts of 10,
     round-robin: kind changes every len(targets) datagrams, target every datagram.
 
-    Returns {"sent": {target: {kind: n}}, "total": n, "seconds": s}."""
+    Returns {"sent": {target: {kind: n}}, "total": n, "send_errors": n, "seconds": s}: a
+    datagram whose sendto failed (e.g. ICMP port unreachable while a target restarts) is
+    counted in send_errors, not in sent."""
     names = list(targets)
     sent: dict[str, dict[str, int]] = {t: {} for t in names}
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     burst = 10
     t0 = time.monotonic()
     end = t0 + max_s
-    n = 0
+    n = errors = 0
     try:
         while n < count and time.monotonic() < end:
             target = names[n % len(names)]
             kind = kinds[(n // len(names)) % len(kinds)]
             try:
                 sock.sendto(gen.make(kind, target), targets[target])
-            except OSError:                     # e.g. ICMP port unreachable: the target restarted
-                pass
-            sent[target][kind] = sent[target].get(kind, 0) + 1
+                sent[target][kind] = sent[target].get(kind, 0) + 1
+            except OSError:
+                errors += 1
             n += 1
             if n % burst == 0:
                 delay = t0 + n / rate_hz - time.monotonic()
@@ -108,12 +111,7 @@ def flood(gen: HostileDatagrams, targets: dict[str, tuple[str, int]], count: int
                     time.sleep(delay)
     finally:
         sock.close()
-    return {"sent": sent, "total": n, "seconds": round(time.monotonic() - t0, 3)}
-
-
-def _hostport(s: str) -> tuple[str, int]:
-    host, _, port = s.rpartition(":")
-    return host or "127.0.0.1", int(port)
+    return {"sent": sent, "total": n, "send_errors": errors, "seconds": round(time.monotonic() - t0, 3)}
 
 
 def main(argv: list[str] | None = None) -> int:

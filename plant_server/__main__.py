@@ -16,7 +16,7 @@ import signal
 import sys
 from pathlib import Path
 
-from protocol.limits import MAX_COPIES
+from protocol.limits import copies_problem
 
 from .config import CONFIGS, PlantConfigError
 from .server import Plant, serve
@@ -69,9 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         plant = Plant(Path(args.crane), Path(args.plant_config), key, args.host, Path(args.scenario_dir), args.gui)
         copies = args.copies if args.copies is not None else plant.twin.cfg["pacing"]["state_copies"]
-        if not 1 <= copies <= MAX_COPIES:
-            raise PlantConfigError(f"{'--copies' if args.copies is not None else args.plant_config + ': [pacing] state_copies'}"
-                                   f" {copies}: expected 1..{MAX_COPIES} (protocol/limits.py MAX_COPIES)")
+        if (why := copies_problem(copies)) is not None:
+            where = "--copies" if args.copies is not None else f"{args.plant_config}: [pacing] state_copies"
+            raise PlantConfigError(f"{where}: {why}")
         plant.copies = copies
     except PlantConfigError as exc:
         print(f"crane-plant: {exc}", file=sys.stderr)

@@ -44,6 +44,11 @@ MAX_COPIES = 4
 (SPEC.md section 5, "Redundant copies"): against independent loss p, k copies lose a
 datagram with p^k (5%: 0.25% with 2); more copies only burn bandwidth."""
 
+
+def copies_problem(n: int) -> str | None:
+    """Why ``n`` is not a valid number of copies (None if it is): for the callers' error messages."""
+    return None if 1 <= n <= MAX_COPIES else f"expected 1..{MAX_COPIES} (protocol/limits.py MAX_COPIES), got {n}"
+
 NRT_ATTEMPTS = 8
 """NRT: sends of one STATE (the first and its re-sends, one every command_timeout_s / 8)
 before the command timeout puts the plant in safe hold. With 5% loss each way an exchange

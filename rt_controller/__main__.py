@@ -16,7 +16,7 @@ import sys
 import tomllib
 from pathlib import Path
 
-from protocol.limits import MAX_COPIES
+from protocol.limits import copies_problem
 
 from .controller import Controller, RunOptions
 from .params import ConfigError, default_config_path
@@ -77,8 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stall-ms", type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument("--log-level", default="INFO")
     a = ap.parse_args(argv)
-    if a.copies is not None and not 1 <= a.copies <= MAX_COPIES:
-        ap.error(f"--copies {a.copies}: expected 1..{MAX_COPIES} (protocol/limits.py MAX_COPIES)")
+    if a.copies is not None and (why := copies_problem(a.copies)) is not None:
+        ap.error(f"--copies: {why}")
     logging.basicConfig(level=a.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:

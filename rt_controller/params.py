@@ -25,7 +25,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from protocol.limits import MAX_COPIES
+from protocol.limits import copies_problem
 
 
 class ConfigError(ValueError):
@@ -242,8 +242,8 @@ def load_controller_config(path: str | Path | None = None) -> dict:
         raise _err(path, "[modifier] damping_leak_s", "must be > 0 s")
     if out["optimizer"]["i_max"] < 1:
         raise _err(path, "[optimizer] i_max", "must be >= 1")
-    if not 1 <= out["loop"]["command_copies"] <= MAX_COPIES:
-        raise _err(path, "[loop] command_copies", f"expected 1..{MAX_COPIES} (protocol/limits.py MAX_COPIES)")
+    if (why := copies_problem(out["loop"]["command_copies"])) is not None:
+        raise _err(path, "[loop] command_copies", why)
     return out
 
 

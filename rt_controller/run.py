@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from protocol.limits import MAX_COPIES
+from protocol.limits import copies_problem
 
 from .launch import Launcher, impair_spec_error
 
@@ -101,10 +101,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--recover", type=float, metavar="S", help="controller --recover S (safe hold / plant loss)")
     ap.add_argument("--controller-config", type=Path, help="controller TOML (default: configs/controller.toml)")
     a = ap.parse_args(argv)
-    out = a.out.resolve()
-    if out.exists():
-        shutil.rmtree(out)
-    (out / "config").mkdir(parents=True)
     scen = CONFIGS / "scenarios" / f"{a.scenario}.toml"
     if not scen.exists():
         print(f"crane-run: no scenario {a.scenario!r} ({scen} not found)", file=sys.stderr)
@@ -112,13 +108,17 @@ def main(argv: list[str] | None = None) -> int:
     if (err := impair_spec_error(a.impair)) is not None:
         print(f"crane-run: {err}", file=sys.stderr)
         return 2
-    if a.copies is not None and not 1 <= a.copies <= MAX_COPIES:
-        print(f"crane-run: --copies {a.copies}: expected 1..{MAX_COPIES} (protocol/limits.py MAX_COPIES)", file=sys.stderr)
+    if a.copies is not None and (why := copies_problem(a.copies)) is not None:
+        print(f"crane-run: --copies: {why}", file=sys.stderr)
         return 2
     ctrl_cfg = (a.controller_config or CONFIGS / "controller.toml").resolve()
     if not ctrl_cfg.exists():
         print(f"crane-run: no controller configuration {ctrl_cfg}", file=sys.stderr)
         return 2
+    out = a.out.resolve()              # only now: a bad argument must not wipe an earlier run's directory
+    if out.exists():
+        shutil.rmtree(out)
+    (out / "config").mkdir(parents=True)
     for f in [CONFIGS / "crane" / "kbc7.toml", ctrl_cfg, CONFIGS / "plant.toml", scen,
               *sorted((CONFIGS / "ship").glob("*.toml"))]:
         shutil.copy(f, out / "config" / f.name)

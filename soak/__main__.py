@@ -23,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+from protocol.limits import copies_problem
 from rt_controller.launch import ROOT, Launcher, end_process, impair_spec_error
 
 from . import cyclictest
@@ -55,6 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if (err := impair_spec_error(a.impair)) is not None:
         print(f"crane-soak: {err}", file=sys.stderr)
+        return 2
+    if a.copies is not None and (why := copies_problem(a.copies)) is not None:
+        print(f"crane-soak: --copies: {why}", file=sys.stderr)
         return 2
     out = a.out.resolve()
     if out.exists():

@@ -159,7 +159,7 @@ def test_bad_controller_config_is_named(tmp_path):
     with pytest.raises(ConfigError, match=r"\[optimizer\] i_max: expected an integer"):
         load_controller_config(f)
     f.write_text(src.replace("command_copies = 1 ", "command_copies = 9 "))
-    with pytest.raises(ConfigError, match=r"c.toml: \[loop\] command_copies: expected 1..4"):
+    with pytest.raises(ConfigError, match=r"c.toml: \[loop\] command_copies: expected 1..4 .*, got 9"):
         load_controller_config(f)
 
 

@@ -240,10 +240,21 @@ def test_state_copies_are_byte_identical_and_dropped_as_repeats():
         plant.twin.close()
 
 
-def test_bad_copies_is_refused_with_the_limit():
+def test_bad_copies_is_refused_with_the_limit(tmp_path):
+    """--copies outside 1..MAX_COPIES: every entry point refuses it, naming the limit, before it
+    touches anything (crane-run used to clear its --out directory first)."""
     r = subprocess.run([sys.executable, "-m", "plant_server", "--port", "0", "--data-port", "0", "--copies", "5"],
                        cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "--copies 5: expected 1..4" in r.stderr, r.stderr[-500:]
+    assert r.returncode == 2 and "--copies: expected 1..4 (protocol/limits.py MAX_COPIES), got 5" in r.stderr, r.stderr[-500:]
     r = subprocess.run([sys.executable, "-m", "rt_controller", "--copies", "0"], cwd=ROOT, capture_output=True,
                        text=True, timeout=60)
-    assert r.returncode == 2 and "--copies 0: expected 1..4" in r.stderr, r.stderr[-500:]
+    assert r.returncode == 2 and "--copies: expected 1..4 (protocol/limits.py MAX_COPIES), got 0" in r.stderr, r.stderr[-500:]
+    for tool in ("rt_controller.run", "soak"):
+        earlier = tmp_path / tool / "summary.json"            # an earlier run's directory
+        earlier.parent.mkdir()
+        earlier.write_text("{}")
+        r = subprocess.run([sys.executable, "-m", tool, "--copies", "7", "--duration", "1", "--out",
+                            str(earlier.parent)], cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and "--copies: expected 1..4 (protocol/limits.py MAX_COPIES), got 7" in r.stderr, \
+            (tool, r.stderr[-500:])
+        assert earlier.read_text() == "{}", tool
