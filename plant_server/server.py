@@ -10,7 +10,9 @@ Modes (SPEC.md section 5):
        ``command_timeout / NRT_ATTEMPTS``, and after the command timeout the plant goes to
        safe hold;
   SRT  the twin runs on the wall clock, applies the newest valid command, counts periods
-       with no fresh command (LATE_COMMAND), and goes to safe hold after the timeout;
+       with no fresh command (LATE_COMMAND), brakes while no command came for [safety]
+       stale_brake_s (still RUNNING: the next command releases them), and goes to safe
+       hold after the timeout;
   HRT  as SRT, but a period without a fresh command is a fault: safe hold at once.
 Safe hold: actuated joints braked, zero effort, STATE still streamed with SAFE_HOLD, STOP
 sent on the session channel (reason ``command_timeout`` / ``deadline_miss``); commands
@@ -77,6 +79,7 @@ class PlantStats:
     states_sent: int = 0
     commands_applied: int = 0
     late_periods: int = 0
+    stale_brakes: int = 0         # SRT: brakes applied on a stale command ([safety] stale_brake_s)
     safe_holds: Counter = field(default_factory=Counter)
     sessions: int = 0
     refused: Counter = field(default_factory=Counter)
@@ -95,7 +98,8 @@ class PlantStats:
             tot.rejected.update(st.rejected)
         rej = tot.rejected + Counter({f"refused_{k}": v for k, v in self.refused.items() if k == "no_session"})
         return {"states_sent": self.states_sent, "commands_applied": self.commands_applied,
-                "late_periods": self.late_periods, "safe_holds": dict(self.safe_holds), "sessions": self.sessions,
+                "late_periods": self.late_periods, "stale_brakes": self.stale_brakes,
+                "safe_holds": dict(self.safe_holds), "sessions": self.sessions,
                 "refused": dict(self.refused),
                 "commands": {**tot.as_dict(), "rejected": sum(rej.values()), "rejected_by_reason": dict(rej)}}
 
@@ -121,6 +125,7 @@ class Plant:
         self.timeout = 0.03
         self.running = False          # session RUNNING and not stopped by the plant
         self.braked = True
+        self.stale_braked = False     # braked by brake_if_stale (released by the next valid command)
         self.start_seq = 0
         self.last_state: proto.State | None = None
         self.pending: set[int] = set()  # NRT: seqs of the STATE(s) of the current step
@@ -163,8 +168,12 @@ class Plant:
         lc = tw.geo.rope_length(dep["theta1"], dep["theta2"], q[3], dep["theta5"])
         q[4] = (init["l8"] + lc) / tw.geo.r_w                  # θw from l8 = r_w θw − l_c (eq. (8))
         tw.reset(q)
-        tw.set_hold(True)
-        self.braked = True
+        self._brake()
+
+    def _brake(self, stale: bool = False) -> None:
+        """Brakes on, zero effort (the twin's hold); ``stale``: applied by brake_if_stale."""
+        self.twin.set_hold(True)
+        self.braked, self.stale_braked = True, stale
 
     @property
     def steps_per_state(self) -> int:
@@ -213,8 +222,7 @@ class Plant:
 
     def on_start(self) -> None:
         self.running = True
-        self.braked = True
-        self.twin.set_hold(True)
+        self._brake()
         self.start_seq = self._seq.value + 1
         self.last_cmd, self.fresh, self.nrt_resends = None, False, 0
         self.integrated = False
@@ -224,8 +232,7 @@ class Plant:
 
     def on_stop(self, reason: str = "") -> None:
         self.running = False
-        self.twin.set_hold(True)
-        self.braked = True
+        self._brake()
         log.info("STOP from controller %s", reason)
 
     def on_reset(self) -> None:
@@ -241,8 +248,7 @@ class Plant:
             self.stats.ended_sessions = _merge(self.stats.ended_sessions, self.rx.stats)
         self.conn, self.rx, self.dest = None, None, None
         self.running = False
-        self.twin.set_hold(True)
-        self.braked = True
+        self._brake()
         log.info("session ended (%s): safe hold", why)
 
     def safe_hold(self, reason: str) -> None:
@@ -250,8 +256,7 @@ class Plant:
         if not self.running:
             return
         self.running = False
-        self.twin.set_hold(True)
-        self.braked = True
+        self._brake()
         self.stats.safe_holds[reason] += 1
         log.warning("SAFE HOLD at t=%.3f s: %s (last valid command %.3f s ago)", self.twin.t, reason,
                     time.monotonic() - self.last_cmd_wall)
@@ -282,7 +287,7 @@ class Plant:
             # saturated first command dropped the boom after a safe hold)
             self.twin.act.preset_output(self.twin.brake_efforts())
             self.twin.set_hold(False)
-            self.braked = False
+            self.braked = self.stale_braked = False
         self.twin.command(cmd.u)
         if self.mode is Mode.NRT:
             self.nrt_resends = 0
@@ -316,7 +321,7 @@ class Plant:
         if st.disturbance:
             flags |= StateFlag.DISTURBANCE
         if self.running and self.mode is not Mode.NRT and not self.fresh and self.last_state is not None \
-                and not self.braked:
+                and (not self.braked or self.stale_braked):
             flags |= StateFlag.LATE_COMMAND
         sp = st.ship_pos
         msg = proto.State(
@@ -384,18 +389,33 @@ class Plant:
         if self.mode is Mode.NRT:
             self._nrt_watchdog(now)
             return
-        if self.running and not self.braked:
+        if self.running and (not self.braked or self.stale_braked):
             if not self.fresh:
                 self.stats.late_periods += 1
                 if self.mode is Mode.HRT:
                     self.safe_hold("deadline_miss")
         if self.running and now - self.last_cmd_wall > self.timeout:
             self.safe_hold("command_timeout")
+        self.brake_if_stale(now)
         if not self.integrated:                           # no answer to the newest STATE yet
             self.integrate()
         self.send_state(new_step=True)
         self.fresh = False
         self.integrated = False
+
+    def brake_if_stale(self, now: float) -> None:
+        """SRT: brake when no valid command came for [safety] stale_brake_s (0: never), and stay
+        RUNNING: the next valid command releases the brakes (bumpless, as after START). A held
+        command is a guess that ages; a sliding-mode output held for tens of periods (a
+        controller stalled for 0.25 s) drove the winch 0.15 m off, and braking is what a
+        hydraulic crane's centred valves and load-holding valves do (SPEC.md section 5)."""
+        lim = self.twin.cfg["safety"]["stale_brake_s"]
+        if (self.mode is Mode.SRT and self.running and not self.braked and lim > 0
+                and now - self.last_cmd_wall > lim):
+            self._brake(stale=True)
+            self.stats.stale_brakes += 1
+            log.warning("stale-command brake at t=%.3f s: no valid command for %.0f ms", self.twin.t,
+                        1e3 * (now - self.last_cmd_wall))
 
     def drain(self) -> None:
         """Handle every datagram waiting on the data socket now (non-blocking)."""

@@ -38,7 +38,7 @@ PLANT_SCHEMA = {
     "rope": {"stiffness_n_per_m": "float", "damping_ratio": "float", "relinearise_hz": "float", "belt_hz": "float"},
     "servo": {"position_gain": "float", "velocity_gain": "float", "max_force": "float"},
     "pacing": {"spin_margin_s": "float", "fine_spin_s": "float", "integrate_on_command": "bool", "state_copies": "int"},
-    "safety": {"hold_gain": "float", "hold_max_force": "float"},
+    "safety": {"hold_gain": "float", "hold_max_force": "float", "stale_brake_s": "float"},
 }
 _GEOMETRY_KEYS = ("l0 l1 l2 l4 lb1_x lb1_z lb4_x lb4_y lc1_x lc1_y lc3_x lc3_y lb2 lc2 lcog0_x lcog0_y lcog1_x "
                   "lcog1_y lcog2_x lcog2_y lcog3_x lcog3_y lcog_b1 lcog_b2 lcog_c1 lcog_c2 lw_x lw_y ls0_x ls0_y "

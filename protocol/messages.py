@@ -25,7 +25,7 @@ class Role(str, enum.Enum):
 
 class StateFlag(enum.IntFlag):
     NONE = 0
-    SAFE_HOLD = 1 << 0       # plant is in its safe state (brakes on, zero force)
+    SAFE_HOLD = 1 << 0       # brakes on, zero force (with RUNNING: the next valid command releases them)
     SATURATED = 1 << 1       # at least one applied force is at its saturation limit
     LATE_COMMAND = 1 << 2    # SRT/HRT: no fresh command arrived for the last period
     RUNNING = 1 << 3         # session is in RUNNING (commands are being applied)

@@ -6,8 +6,10 @@ machine (it stalls for 50-235 ms now and then; cyclictest sees the same stalls).
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -113,6 +115,52 @@ def test_impaired_link_still_tracks(tmp_path, crane_model):
     assert cp["deadline_misses"] < imp["deadline_misses"] / 3, (cp["deadline_misses"], imp["deadline_misses"])
     u2, _ = _commands(out2)
     assert np.all(np.isfinite(u2)) and np.all(np.abs(u2) <= lim + 1e-6) and cp["nonfinite_suppressed"] == 0
+
+
+def test_controller_stall_in_srt_brakes_and_still_tracks(tmp_path, crane_model):
+    """The controller process stopped (SIGSTOP) for 0.3 s in an SRT s1-nominal run, as when the
+    host deschedules its CPU alone: the plant brakes after [safety] stale_brake_s instead of
+    holding the last sliding-mode command, stays RUNNING, and the controller's first command
+    releases it; no safe hold, and the payload RMSE stays near a clean run's (measured on this
+    machine: clean x 0.037, y 0.037, z 0.031, l 0.0042 m; 0.25 s stall with the last command
+    held: x 0.155, z 0.147, l 0.156 m; braked, 0.25-0.4 s: x 0.039, l 0.0043-0.005 m)."""
+    out = tmp_path / "stall"
+    args = [sys.executable, "-m", "rt_controller.run", "--out", str(out), "--no-plots", "--scenario", "s1-nominal",
+            "--mode", "srt", "--duration", "30"]
+    pids: dict = {}
+    with spawned(args, tmp_path / "run.log") as run:
+        try:
+            end = time.monotonic() + 120
+            while not (out / "pids.json").exists() or not (out / "controller.log").exists():
+                assert run.poll() is None and time.monotonic() < end, (tmp_path / "run.log").read_text()[-2000:]
+                time.sleep(0.05)
+            pids = json.loads((out / "pids.json").read_text())
+            wait_for_ticks(out / "controller.log", 1500, 90)         # 15 s into the run
+            os.kill(pids["controller"], signal.SIGSTOP)
+            time.sleep(0.3)
+            os.kill(pids["controller"], signal.SIGCONT)
+            stdout, _ = run.communicate(timeout=120)
+        finally:
+            for pid in pids.values():                 # ours: never leave one stopped or orphaned
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGCONT)
+    assert run.returncode == 0, stdout[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["plant"]["stale_brakes"] >= 1 and s["plant"]["safe_holds"] == {} and s["plant_stops"] == [], s["plant"]
+    assert "stale-command brake" in (out / "plant.log").read_text()
+    for k, bound in (("x", 0.06), ("y", 0.06), ("z", 0.05), ("l", 0.012)):
+        assert s["rmse_m"][k] <= bound, (k, s["rmse_m"])
+    u, rows = _commands(out)
+    lim = np.array(crane_model.p.act_saturation)
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= lim + 1e-6)
+    # the controller's first state after the gap shows the brake (SAFE_HOLD with RUNNING)
+    t = np.array([float(x["t"]) for x in rows])
+    flags = np.array([int(x["flags"]) for x in rows])
+    gap = int(np.argmax(np.diff(t)))
+    assert np.diff(t)[gap] >= 0.25, np.diff(t)[gap]
+    f = flags[gap + 1]
+    assert f & StateFlag.SAFE_HOLD and f & StateFlag.RUNNING, StateFlag(int(f))
+    assert not (flags[-100:] & StateFlag.SAFE_HOLD).any()            # released, and the run went on
 
 
 def test_command_blackout_safe_hold_then_new_start(tmp_path):

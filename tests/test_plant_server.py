@@ -258,3 +258,64 @@ def test_bad_copies_is_refused_with_the_limit(tmp_path):
         assert r.returncode == 2 and "--copies: expected 1..4 (protocol/limits.py MAX_COPIES), got 7" in r.stderr, \
             (tool, r.stderr[-500:])
         assert earlier.read_text() == "{}", tool
+
+
+def _command(plant, u, n) -> None:
+    """A valid COMMAND answering the plant's newest STATE."""
+    st = plant.last_state
+    plant.on_datagram(p.encode(p.Command(0x77, n, time.monotonic_ns(), tuple(u), st.seq, st.send_time_ns, 0, 0),
+                               KEY.encode()))
+
+
+def test_stale_command_brakes_and_the_next_command_releases(hold_u):
+    """SRT, [safety] stale_brake_s (SPEC.md 5): no valid command for that long and the plant
+    brakes but stays RUNNING (STATE: SAFE_HOLD | RUNNING | LATE_COMMAND, late periods still
+    counted, no STOP); the winch no longer runs away on the held command; the next valid
+    command releases the brakes without a new START; the command timeout still ends in safe
+    hold. stale_brake_s = 0 holds the last command until the timeout."""
+    F = p.StateFlag
+    u = np.array(hold_u)
+    u[4] = 1.5 * abs(u[4]) + 2.0e4                 # a winch effort well off its holding value
+    runs = {}
+    for lim in (0.05, 0.0):
+        plant = _srt_plant(True)
+        try:
+            plant.twin.cfg["safety"]["stale_brake_s"] = lim
+            plant.timeout = 0.5
+            n = 1
+            _command(plant, u, n)
+            t_cmd = plant.last_cmd_wall
+            flags, thw = [], []
+            for k in range(1, 31):                     # 0.3 s of boundaries, no command after the first
+                plant.period_boundary(t_cmd + 0.01 * k - 0.001)
+                flags.append(plant.last_state.flags)
+                thw.append(plant.last_state.q[4])
+            runs[lim] = (flags, np.array(thw), plant.stats.late_periods, plant.stats.stale_brakes)
+            if lim > 0:
+                # braked from the first boundary more than 50 ms after the command, not before
+                braked = [bool(f & F.SAFE_HOLD) for f in flags]
+                assert braked == [k >= 6 for k in range(1, 31)], braked
+                assert all(f & F.RUNNING and f & F.LATE_COMMAND for f in flags[1:]), flags
+                assert plant.running and plant.stats.stale_brakes == 1 and plant.stats.safe_holds == {}
+                # the next valid command releases them, without START, and the STATE shows it
+                n += 1
+                _command(plant, hold_u, n)
+                assert not plant.braked and not plant.twin.hold
+                plant.period_boundary(time.monotonic())
+                f = plant.last_state.flags
+                assert f & F.RUNNING and not f & F.SAFE_HOLD and not f & F.LATE_COMMAND, F(f)
+                # and the timeout still means safe hold (STOP), not another stale brake
+                t_last = plant.last_cmd_wall
+                for k in range(1, 60):
+                    plant.period_boundary(t_last + 0.01 * k)
+                assert plant.stats.safe_holds == {"command_timeout": 1} and not plant.running
+                assert plant.stats.stale_brakes == 2 and not plant.last_state.flags & F.RUNNING
+        finally:
+            plant.twin.close()
+    flags0, thw0, late0, brakes0 = runs[0.0]
+    flags5, thw5, late5, brakes5 = runs[0.05]
+    assert brakes0 == 0 and not any(f & F.SAFE_HOLD for f in flags0)
+    assert late0 == late5 == 29                        # every period after the first is late, braked or not
+    # the held winch effort turns the drum on; the brake stops it where it was
+    assert abs(thw0[-1] - thw0[5]) > 20 * abs(thw5[-1] - thw5[5]) and abs(thw0[-1] - thw0[5]) > 0.05, \
+        (thw0[[5, -1]], thw5[[5, -1]])
