@@ -58,13 +58,20 @@ def test_srt_safe_hold_engages_within_the_timeout_and_releases_only_on_start(hol
             assert last is not None and last.flags & p.StateFlag.RUNNING and not last.flags & p.StateFlag.SAFE_HOLD
             applied = last.cmd_seq
             t_stop = time.monotonic()                       # stop commanding
-            first_hold = None
+            first_hold = first_brake = None
+            F = p.StateFlag
             while time.monotonic() - t_stop < 1.0:
                 st = c.recv_state(0.5)
-                if st is not None and st.flags & p.StateFlag.SAFE_HOLD:
-                    first_hold = time.monotonic() - t_stop
-                    break
+                if st is None or not st.flags & F.SAFE_HOLD:
+                    continue
+                if st.flags & F.RUNNING:                  # the stale-command brake: still RUNNING
+                    first_brake = first_brake or time.monotonic() - t_stop
+                    continue
+                first_hold = time.monotonic() - t_stop    # the safe hold: RUNNING cleared
+                break
             assert first_hold is not None
+            # braked first, after [safety] stale_brake_s (0.05 s) + 1 period, well before the timeout
+            assert first_brake is not None and 0.04 <= first_brake < first_hold, (first_brake, first_hold)
             overlap = sum(max(0.0, min(b, t_stop + first_hold) - max(a, t_stop)) for a, b in stalls())
             assert first_hold <= timeout + 0.010 + 0.015 + overlap, (first_hold, overlap)  # timeout + 1 period
             stops = [m for m in c.poll_session() if isinstance(m, p.Stop)]
