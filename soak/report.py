@@ -50,6 +50,8 @@ def markdown(s: dict, plot: str | None) -> str:
     lines += ["", f"Datagrams (controller side): sent {d['sent']}, received {d['received']}, lost {d['lost']}, "
               f"duplicated {d['duplicated']}, reordered {d['reordered']}, rejected {d['rejected']}.",
               f"Plant side (COMMAND): {s.get('plant', {}).get('commands')}", "",
+              f"Plant: late periods {s.get('plant', {}).get('late_periods')}, stale-command brakes "
+              f"{s.get('plant', {}).get('stale_brakes')}, safe holds {s.get('plant', {}).get('safe_holds')}.", "",
               f"RSS growth (kB, start -> end of the run): {s['rss_growth_kb']} (samples {s['rss_kb']})", ""]
     ms = s.get("machine_stalls")
     if ms is not None:
