@@ -6,7 +6,10 @@ Shared by crane-run and crane-soak. Each child's first stdout line is ``LISTENIN
 """
 from __future__ import annotations
 
+import fcntl
 import json
+import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -14,6 +17,35 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+class RunDirBusy(RuntimeError):
+    """Another crane-run or crane-soak is writing the same --out directory."""
+
+
+def claim_run_dir(out: Path):
+    """Lock ``out`` for this process's life (flock on ``OUT.lock`` beside it), then empty it.
+
+    A second run on the same directory used to delete the first one's files and, ending
+    first, stop the first soak's stall probe (its stop file is in the directory): every
+    later miss of that soak then read "unexplained". The lock dies with the process, so a
+    leftover OUT.lock is harmless. Returns the open lock file (keep it); raises RunDirBusy."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    f = open(out.with_name(out.name + ".lock"), "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        who = f.read().strip() or "?"
+        f.close()
+        raise RunDirBusy(f"{out} is in use by another run (pid {who}); choose another --out") from None
+    f.seek(0)
+    f.truncate()
+    f.write(f"{os.getpid()}\n")
+    f.flush()
+    if out.exists():
+        shutil.rmtree(out)
+    return f
 
 
 def end_process(proc: subprocess.Popen, grace_s: float = 10.0) -> None:

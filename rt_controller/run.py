@@ -23,7 +23,7 @@ from pathlib import Path
 
 from protocol.limits import copies_problem
 
-from .launch import Launcher, impair_spec_error
+from .launch import Launcher, RunDirBusy, claim_run_dir, impair_spec_error
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
@@ -116,8 +116,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"crane-run: no controller configuration {ctrl_cfg}", file=sys.stderr)
         return 2
     out = a.out.resolve()              # only now: a bad argument must not wipe an earlier run's directory
-    if out.exists():
-        shutil.rmtree(out)
+    try:
+        _lock = claim_run_dir(out)     # noqa: F841  (held until exit)
+    except RunDirBusy as exc:
+        print(f"crane-run: {exc}", file=sys.stderr)
+        return 2
     (out / "config").mkdir(parents=True)
     for f in [CONFIGS / "crane" / "kbc7.toml", ctrl_cfg, CONFIGS / "plant.toml", scen,
               *sorted((CONFIGS / "ship").glob("*.toml"))]:

@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from protocol.limits import copies_problem
-from rt_controller.launch import ROOT, Launcher, end_process, impair_spec_error
+from rt_controller.launch import ROOT, Launcher, RunDirBusy, claim_run_dir, end_process, impair_spec_error
 
 from . import cyclictest
 from .report import FIELDS, load_hdr, markdown, plot, ratio, stats
@@ -61,8 +61,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"crane-soak: --copies: {why}", file=sys.stderr)
         return 2
     out = a.out.resolve()
-    if out.exists():
-        shutil.rmtree(out)
+    try:
+        _lock = claim_run_dir(out)     # noqa: F841  (held until exit)
+    except RunDirBusy as exc:
+        print(f"crane-soak: {exc}", file=sys.stderr)
+        return 2
     (out / "hdr").mkdir(parents=True)
     (out / "run").mkdir()
     (out / "resolved.json").write_text(json.dumps(vars(a), default=str, indent=2))

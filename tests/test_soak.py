@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
 import time
 
+import pytest
 from hdrh.histogram import HdrHistogram
 
 from soak import cyclictest
@@ -80,3 +82,30 @@ def test_stall_probe_sees_a_stall_it_is_shown(tmp_path):
         stalls = probe.intervals()
     assert any(a <= t0 + 0.025 <= b and b - a >= 0.045 for a, b in stalls), stalls
     assert explained(t0 + 0.025, stalls) and not explained(t0 - 100.0, stalls)     # before the probe ran
+
+
+def test_a_run_directory_in_use_is_refused_and_left_alone(tmp_path):
+    """crane-run and crane-soak lock their --out directory: a second run on it is refused (exit 2,
+    naming the holder) before it deletes anything. (Two soaks on one directory used to delete
+    each other's files, and the first to end stopped the other's stall probe.)"""
+    from rt_controller.launch import RunDirBusy, claim_run_dir
+    out = tmp_path / "busy"
+    out.mkdir()
+    (out / "old.txt").write_text("an earlier run's file")
+    lock = claim_run_dir(out)                       # this process holds it, as a running soak would
+    try:
+        assert not out.exists()                     # claimed and emptied
+        out.mkdir()
+        (out / "keep.txt").write_text("the running soak's file")
+        for cmd in (["-m", "rt_controller.run"], ["-m", "soak"]):
+            r = subprocess.run([sys.executable, *cmd, "--duration", "5", "--out", str(out)], cwd=ROOT,
+                               capture_output=True, text=True, timeout=60)
+            assert r.returncode == 2 and f"in use by another run (pid {os.getpid()})" in r.stderr, r.stderr[-500:]
+            assert (out / "keep.txt").read_text() == "the running soak's file"
+        with pytest.raises(RunDirBusy):
+            claim_run_dir(out)                      # not even twice from one process (a new open file)
+    finally:
+        lock.close()
+    lock = claim_run_dir(out)                       # free once the holder is gone; a stale OUT.lock is harmless
+    lock.close()
+    assert not out.exists()
