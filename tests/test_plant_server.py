@@ -70,8 +70,11 @@ def test_srt_safe_hold_engages_within_the_timeout_and_releases_only_on_start(hol
                 first_hold = time.monotonic() - t_stop    # the safe hold: RUNNING cleared
                 break
             assert first_hold is not None
-            # braked first, after [safety] stale_brake_s (0.05 s) + 1 period, well before the timeout
-            assert first_brake is not None and 0.04 <= first_brake < first_hold, (first_brake, first_hold)
+            # braked first, after [safety] stale_brake_s (0.05 s; less a machine stall between our last
+            # command and t_stop), well before the timeout
+            assert first_brake is not None and first_brake < first_hold, (first_brake, first_hold)
+            early = sum(max(0.0, min(b, t_stop) - max(a, t_stop - 0.05)) for a, b in stalls())
+            assert first_brake >= 0.045 - early, (first_brake, early)
             overlap = sum(max(0.0, min(b, t_stop + first_hold) - max(a, t_stop)) for a, b in stalls())
             assert first_hold <= timeout + 0.010 + 0.015 + overlap, (first_hold, overlap)  # timeout + 1 period
             stops = [m for m in c.poll_session() if isinstance(m, p.Stop)]
