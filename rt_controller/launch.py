@@ -24,14 +24,14 @@ class RunDirBusy(RuntimeError):
 
 
 def claim_run_dir(out: Path):
-    """Lock ``out`` for this process's life (flock on ``OUT.lock`` beside it), then empty it.
+    """Lock ``out`` for this process's life (flock on a hidden ``.OUT.lock`` beside it), then empty it.
 
     A second run on the same directory used to delete the first one's files and, ending
     first, stop the first soak's stall probe (its stop file is in the directory): every
     later miss of that soak then read "unexplained". The lock dies with the process, so a
-    leftover OUT.lock is harmless. Returns the open lock file (keep it); raises RunDirBusy."""
+    leftover .OUT.lock is harmless. Returns the open lock file (keep it); raises RunDirBusy."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    f = open(out.with_name(out.name + ".lock"), "a+")
+    f = open(out.with_name(f".{out.name}.lock"), "a+")
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:

@@ -106,6 +106,6 @@ def test_a_run_directory_in_use_is_refused_and_left_alone(tmp_path):
             claim_run_dir(out)                      # not even twice from one process (a new open file)
     finally:
         lock.close()
-    lock = claim_run_dir(out)                       # free once the holder is gone; a stale OUT.lock is harmless
+    lock = claim_run_dir(out)                       # free once the holder is gone; a stale .OUT.lock is harmless
     lock.close()
     assert not out.exists()
