@@ -208,7 +208,7 @@ CONTROLLER_SCHEMA = {
                  "rho_l_per_s": "float", "xi_x_bounds": "range", "xi_y_bounds": "range", "xi_z_bounds": "range",
                  "xi_l_bounds": "range", "xi_initial": "vec4", "plumb": "str",
                  "damping_per_s": "float", "damping_leak_s": "float", "damping_limit_m": "float",
-                 "xy_law": "str", "gain_xy_per_m_s": "float"},
+                 "xy_law": "str", "gain_xy_per_m_s": "float", "gradient_error_limit_m": "float"},
     "optimizer": {"kappa": "float", "i_max": "int", "delta_max_per_s": "vec4", "tolerance_m_per_s": "float"},
     "smc": {k: "vec7" for k in ("lambda", "k_alpha", "phi_alpha", "k_beta", "phi_beta")},
     "reference": {"omega": "float", "zeta": "float", "resume_blend_s": "float"},
@@ -238,6 +238,8 @@ def load_controller_config(path: str | Path | None = None) -> dict:
     for key in ("damping_per_s", "damping_limit_m", "gain_xy_per_m_s"):
         if out["modifier"][key] < 0:
             raise _err(path, f"[modifier] {key}", "must be >= 0")
+    if out["modifier"]["gradient_error_limit_m"] <= 0:
+        raise _err(path, "[modifier] gradient_error_limit_m", "must be > 0 m")
     if out["modifier"]["damping_leak_s"] <= 0:
         raise _err(path, "[modifier] damping_leak_s", "must be > 0 s")
     if out["optimizer"]["i_max"] < 1:

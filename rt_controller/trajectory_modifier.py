@@ -60,6 +60,7 @@ class TrajectoryModifier:
     xi: np.ndarray = field(default_factory=lambda: np.zeros(4))
     xy_law: str = "sign"           # "sign": eqs. (75)-(76) as written; "gradient": ours (update())
     gain_xy: float = 0.0           # the gradient law's gain γ, 1/(m s)
+    error_limit_xy: float = math.inf  # the gradient law's error clip e_max, m
 
     @classmethod
     def from_config(cls, cfg: dict, mode: str | None = None) -> "TrajectoryModifier":
@@ -68,7 +69,8 @@ class TrajectoryModifier:
             raise ValueError(f"modifier mode {mode!r}: expected one of {', '.join(MODES)}")
         return cls(mode, np.array([cfg["rho_x_per_s"], cfg["rho_y_per_s"], cfg["rho_z_per_s"], cfg["rho_l_per_s"]]),
                    np.array([cfg["xi_x_bounds"], cfg["xi_y_bounds"], cfg["xi_z_bounds"], cfg["xi_l_bounds"]], float),
-                   np.array(cfg["xi_initial"], dtype=float), cfg["xy_law"], cfg["gain_xy_per_m_s"])
+                   np.array(cfg["xi_initial"], dtype=float), cfg["xy_law"], cfg["gain_xy_per_m_s"],
+                   cfg["gradient_error_limit_m"])
 
     def update(self, dt: float, roll: float, pitch: float, e: np.ndarray, up=None) -> None:
         """Eqs. (75)-(78): one control step with errors e = [e_x, e_y, e_z, e_l] (m).
@@ -78,13 +80,17 @@ class TrajectoryModifier:
         same direction as eqs. (75)-(76) (e and the tilt on the same side: decrease ξ), but
         weighted by their product, i.e. gradient descent on e² (∂e_x/∂ξx = l tan Θr). The sign
         law settles where sgn(e) and sgn(tilt) agree half the time; on s1-nominal e is mostly
-        not tilt-driven, and ξ random-walked ±0.1 around 0 while a fixed ξ = −0.08 was better."""
+        not tilt-driven, and ξ random-walked ±0.1 around 0 while a fixed ξ = −0.08 was better.
+        The gradient law clips e to ±e_max (``error_limit_xy``): a swing the tilt did not cause
+        (scenario 2's 5 kN pulse, 1.4 m) otherwise drove ξ to its bounds within seconds and the
+        crane into its end stops (s2, NRT: x RMSE 10.9 m; clipped at 0.15 m: 0.064 m, see controller.toml)."""
         if self.mode != "selftune":
             return
         xi, lo, hi, rho = self.xi, self.bounds[:, 0], self.bounds[:, 1], self.rho_per_s * dt
         tilt = (math.tan(roll), math.tan(pitch)) if up is None else (up[0] / up[2], up[1] / up[2])
         for i in (0, 1) if self.xy_law == "gradient" else ():
-            xi[i] = min(hi[i], max(lo[i], xi[i] - self.gain_xy * dt * e[i] * tilt[i]))
+            ec = min(self.error_limit_xy, max(-self.error_limit_xy, e[i]))
+            xi[i] = min(hi[i], max(lo[i], xi[i] - self.gain_xy * dt * ec * tilt[i]))
         for i in (0, 1) if self.xy_law == "sign" else ():
             same = _sgn(e[i]) == _sgn(tilt[i])
             if same and xi[i] > lo[i]:

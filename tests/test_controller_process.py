@@ -206,7 +206,7 @@ def _nrt_rmse(tmp_path, modifier: str, scenario: str = "s1-nominal", config: Pat
 def test_anti_sway_on_scenario_1(tmp_path):
     """Issue 5 acceptance, s1-nominal (full sea state 6), NRT (deterministic lockstep):
     self-tuning cuts the x/y-average payload RMSE by >= 60% against no modifier (measured
-    78.4%, paper 73%), static lands between (measured 0.0556 m, self-tuning 0.0508, off
+    78.1%, paper 73%), static lands between (measured 0.0556 m, self-tuning 0.0515, off
     0.2352), and self-tuning tracks z and the cable length within 5 cm (measured 2.3 cm,
     0.48 cm). Configuration: configs/controller.toml (apparent plumb, sway damper, xi_x,y in
     [-0.5, 0.5], gradient xy law; with the paper's sign law self-tuning and static tie)."""
@@ -214,6 +214,19 @@ def test_anti_sway_on_scenario_1(tmp_path):
     xy = lambda r: (r["x"] + r["y"]) / 2
     assert xy(tuned) <= 0.40 * xy(off), (off, tuned)
     assert xy(tuned) <= 0.97 * xy(static) and xy(static) <= 0.50 * xy(off), (off, static, tuned)
+    assert tuned["z"] < 0.05 and tuned["l"] < 0.05, tuned
+
+
+def test_anti_sway_on_scenario_2(tmp_path):
+    """Issue 5's second scenario, s2-disturbance (5 kN on x and y at 50 s for 0.5 s, RMSE from
+    60 to 100 s), NRT: the paper's direction (static 55%, self-tuning 77% less x/y RMSE than no
+    modifier). Measured: off 0.2668 m, static 0.0890 (67%), self-tuning 0.0714 (73%). Before
+    the gradient law clipped its error ([modifier] gradient_error_limit_m), the pulse drove ξ to
+    its bounds and the crane into its end stops: self-tuning x/y 7.9 m."""
+    off, static, tuned = (_nrt_rmse(tmp_path, m, "s2-disturbance") for m in ("off", "static", "selftune"))
+    xy = lambda r: (r["x"] + r["y"]) / 2
+    assert xy(tuned) <= 0.40 * xy(off) and xy(static) <= 0.50 * xy(off), (off, static, tuned)
+    assert xy(tuned) <= 0.90 * xy(static), (static, tuned)
     assert tuned["z"] < 0.05 and tuned["l"] < 0.05, tuned
 
 

@@ -88,6 +88,15 @@ def test_gradient_xy_law_descends_e_squared_within_the_bounds():
     assert m.xi[1] == pytest.approx(+g * dt * 0.05 * math.tan(0.02))
     m.update(dt, 0.02, 0.0, np.array([0.0, 0.05, 0.0, 0.0]))           # no tilt or no error: no step
     assert m.xi[1] == pytest.approx(+g * dt * 0.05 * math.tan(0.02))
+    # a large error steps as e_max does ([modifier] gradient_error_limit_m): a swing the tilt did
+    # not cause (scenario 2's pulse, 1.4 m) must not drive ξ to its bounds in seconds
+    emax = CFG["modifier"]["gradient_error_limit_m"]
+    assert 0 < emax < 1.4
+    x0 = m.xi[0]
+    m.update(dt, 0.02, 0.0, np.array([1.4, 0.0, 0.0, 0.0]))
+    assert m.xi[0] - x0 == pytest.approx(-g * dt * emax * math.tan(0.02))
+    m.update(dt, 0.02, 0.0, np.array([-1.4, 0.0, 0.0, 0.0]))
+    assert m.xi[0] == pytest.approx(x0)
     for _ in range(10_000):                                           # a persistent error: ξx stops at its bound
         m.update(dt, 0.1, 0.0, np.array([0.5, 0.0, 0.0, 0.0]))
     assert m.xi[0] == CFG["modifier"]["xi_x_bounds"][0]
