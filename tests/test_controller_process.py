@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from protocol.conformance import ControllerChecker
-from processes import ROOT, machine_stalls, plant_process, unexplained_misses
+from processes import ROOT, end_process, machine_stalls, plant_process, unexplained_misses
 from rt_controller.params import load_controller_config
 from rt_controller.smc import SlidingModeController, SmcGains
 from rt_controller.timing import TickStats
@@ -193,14 +193,29 @@ def test_crane_run_stops_both_processes_on_ctrl_c(tmp_path):
     assert not alive, alive
 
 
-def _nrt_rmse(tmp_path, modifier: str, scenario: str = "s1-nominal", config: Path | None = None) -> dict:
-    out = tmp_path / f"{scenario}-{modifier}"
+def _nrt_rmse(tmp_path, modifiers: tuple[str, ...], scenario: str = "s1-nominal",
+              config: Path | None = None) -> list[dict]:
+    """Payload RMSE of NRT crane-runs, one per modifier, run side by side (NRT is lockstep, so
+    the results do not depend on how the runs share the CPUs)."""
     extra = ["--controller-config", str(config)] if config else []
-    r = subprocess.run([sys.executable, "-m", "rt_controller.run", "--scenario", scenario, "--mode", "nrt",
-                        "--modifier", modifier, "--out", str(out), "--no-plots", *extra], cwd=ROOT,
-                       capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stdout + r.stderr
-    return json.loads((out / "summary.json").read_text())["rmse_m"]
+    runs = []
+    try:
+        for m in modifiers:
+            out = tmp_path / f"{scenario}-{m}"
+            log = open(tmp_path / f"{scenario}-{m}.log", "w")
+            runs.append((out, log, subprocess.Popen(
+                [sys.executable, "-m", "rt_controller.run", "--scenario", scenario, "--mode", "nrt", "--modifier", m,
+                 "--out", str(out), "--no-plots", *extra], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)))
+        res = []
+        for out, log, proc in runs:
+            proc.wait(900)
+            assert proc.returncode == 0, Path(log.name).read_text()[-3000:]
+            res.append(json.loads((out / "summary.json").read_text())["rmse_m"])
+        return res
+    finally:
+        for _, log, proc in runs:
+            end_process(proc)
+            log.close()
 
 
 def test_anti_sway_on_scenario_1(tmp_path):
@@ -210,7 +225,7 @@ def test_anti_sway_on_scenario_1(tmp_path):
     0.2352), and self-tuning tracks z and the cable length within 5 cm (measured 2.3 cm,
     0.48 cm). Configuration: configs/controller.toml (apparent plumb, sway damper, xi_x,y in
     [-0.5, 0.5], gradient xy law; with the paper's sign law self-tuning and static tie)."""
-    off, static, tuned = (_nrt_rmse(tmp_path, m) for m in ("off", "static", "selftune"))
+    off, static, tuned = _nrt_rmse(tmp_path, ("off", "static", "selftune"))
     xy = lambda r: (r["x"] + r["y"]) / 2
     assert xy(tuned) <= 0.40 * xy(off), (off, tuned)
     assert xy(tuned) <= 0.97 * xy(static) and xy(static) <= 0.50 * xy(off), (off, static, tuned)
@@ -223,7 +238,7 @@ def test_anti_sway_on_scenario_2(tmp_path):
     modifier). Measured: off 0.2668 m, static 0.0890 (67%), self-tuning 0.0714 (73%). Before
     the gradient law clipped its error ([modifier] gradient_error_limit_m), the pulse drove ξ to
     its bounds and the crane into its end stops: self-tuning x/y 7.9 m."""
-    off, static, tuned = (_nrt_rmse(tmp_path, m, "s2-disturbance") for m in ("off", "static", "selftune"))
+    off, static, tuned = _nrt_rmse(tmp_path, ("off", "static", "selftune"), "s2-disturbance")
     xy = lambda r: (r["x"] + r["y"]) / 2
     assert xy(tuned) <= 0.40 * xy(off) and xy(static) <= 0.50 * xy(off), (off, static, tuned)
     assert xy(tuned) <= 0.90 * xy(static), (static, tuned)
@@ -238,7 +253,7 @@ def test_paper_modifier_alone_on_a_rolling_pitching_ship(tmp_path):
     assert 'plumb = "tilt"' in cfg and "damping_per_s = 0.0" in cfg
     path = tmp_path / "paper.toml"
     path.write_text(cfg)
-    off, static = (_nrt_rmse(tmp_path, m, "s1-rotations", path) for m in ("off", "static"))
+    off, static = _nrt_rmse(tmp_path, ("off", "static"), "s1-rotations", path)
     xy = lambda r: (r["x"] + r["y"]) / 2
     assert xy(static) <= 0.75 * xy(off), (off, static)
     assert static["z"] < 0.05 and static["l"] < 0.05, static
