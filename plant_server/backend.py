@@ -127,6 +127,12 @@ class PlantBackend(ABC):
     def step(self) -> None:
         """One physics step of ``dt`` on the command held (zero effort while braked)."""
 
+    def prepare(self) -> None:
+        """Optional: the next step's work that does not depend on the command, done now (between
+        sending a STATE and its command arriving, off the control loop's critical path). Same
+        inputs, same results as leaving it to ``step``; the default does nothing. Real-time safe."""
+        return None
+
     def advance(self, seconds: float) -> None:
         """Whole physics steps for ``seconds`` (at least one)."""
         for _ in range(max(1, round(seconds / self.dt))):

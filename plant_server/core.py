@@ -401,6 +401,7 @@ class PlantCore:
             self.stats.states_sent += 1
         except (OSError, proto.ProtocolError) as exc:
             log.error("could not send STATE: %s", exc)
+        self.twin.prepare()  # while the controller computes: the next period's command-free work
 
     # ------------------------------------------------------------------ pacing decisions
     def period_boundary(self, now: float) -> None:

@@ -68,6 +68,9 @@ CONTROLLER_SCHEMA = {
         "fine_spin_s": "float",
         "trigger": ("enum", ("phase", "state")),
         "state_lead_frac": "float",
+        "prime": "bool",
+        "prime_lead_frac": "float",
+        "prime_min_period_s": "float",
         "phase_offset_frac": "float",
         "phase_offset_max_frac": "float",
         "phase_offset_adaptive": "bool",
@@ -161,7 +164,10 @@ def load_controller_config(
     for key in ("state_timeout_periods", "nonfinite_stop_ticks", "align_states"):
         if lp[key] < 1:
             raise fail(path, "loop", key, f"must be >= 1, got {lp[key]}")
-    for key in ("phase_offset_frac", "late_state_grace_frac", "phase_offset_max_frac", "state_lead_frac"):
+    if lp["prime_min_period_s"] < 0:
+        raise fail(path, "loop", "prime_min_period_s", f"must be >= 0 s, got {lp['prime_min_period_s']}")
+    fractions = ("phase_offset_frac", "late_state_grace_frac", "phase_offset_max_frac")
+    for key in (*fractions, "state_lead_frac", "prime_lead_frac"):
         if not 0.0 <= lp[key] < 1.0:
             raise fail(path, "loop", key, f"expected a fraction of a period in [0, 1), got {lp[key]}")
     out["_path"] = str(path)

@@ -95,9 +95,16 @@ class AntiSwayController:
         self.stack.started = False
 
     def keep_warm(self, st: proto.State, period: float) -> None:
-        """One throwaway step on a READY state (keeps code and data warm while the loop idles)."""
-        if self._spare is not None:
+        """One throwaway step of the spare stack on ``st`` (a READY state, or the loop's last one just
+        before a tick: [loop] prime): code and data warm, the real stack untouched. A spare stack that
+        fails is dropped (logged once); priming then stops, the loop goes on. Real-time safe."""
+        if self._spare is None:
+            return
+        try:
             self._spare.step(self.adapter.measurement(st), period, self._warm_delay())
+        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            log.warning("spare stack failed at t=%.3f (%s): priming stops", st.t, exc)
+            self._spare = None
 
     def _warm_delay(self) -> int:
         return self.prediction.max_periods if self.paced and self.prediction.enabled else 0

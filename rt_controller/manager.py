@@ -449,6 +449,9 @@ class ControllerManager:
         # it arrives (blocked in the kernel meanwhile); "phase": tick phase_offset after it
         lead_ns = int(lc["state_lead_frac"] * p_ns) if lc["trigger"] == "state" else 0
         late_ns = int(lc["phase_margin_s"] * 1e9)  # trigger "state": later than this after the expected arrival = late
+        # priming: one throwaway step of the spare stack just before each tick, so that the tick
+        # itself runs on warm caches (after a period asleep its compute took 3-7x the tight loop's)
+        prime_ns = int(lc["prime_lead_frac"] * p_ns) if lc["prime"] and self.period >= lc["prime_min_period_s"] else 0
         # phase-lock to the plant's paced stream: the first deadline is phase_offset after the
         # stream's phase, the earliest recv - t_sim of [loop] align_states STATEs read before
         # START (phase_lock.arrival_anchor_ns: robust to a state read late), rolled on to the
@@ -487,6 +490,9 @@ class ControllerManager:
         while not self.lost:
             if self._plant_stopped() and self.opt.recover_s:
                 return LoopOutcome.PLANT_STOP
+            if prime_ns and not lead_ns and link.latest is not None:  # trigger "phase": prime before the deadline
+                await sched.sleep_until(sched.deadline - prime_ns)
+                self.controller.keep_warm(link.latest, self.period)
             tick: Tick = await sched.wait()
             now = tick.now_ns
             if tick.skipped:
@@ -496,6 +502,8 @@ class ControllerManager:
             this_deadline = tick.deadline_ns
             self.stats.ticks += 1
             st = link.latest
+            if prime_ns and lead_ns and st is not None and st.seq <= used:  # trigger "state": prime in the lead
+                self.controller.keep_warm(st, self.period)
             if st is not None and st.seq <= used and (grace_ns or lead_ns):
                 # no fresh STATE yet: wait up to the grace for a late one (a plant hiccup of a few
                 # ms); its command still reaches the plant before its next period. Trigger "state":

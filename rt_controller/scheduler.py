@@ -46,6 +46,14 @@ class FixedRateScheduler:
         self.deadline = d
         return d
 
+    async def sleep_until(self, t_ns: int) -> None:
+        """Sleep in the event loop until about ``t_ns`` (CLOCK_MONOTONIC; 1 ms timers), draining
+        UDP after; at once if it is past. Moves no deadline."""
+        wait = (t_ns - time.monotonic_ns()) / 1e9
+        if wait > 0:
+            await asyncio.sleep(wait)
+        self.drain()
+
     async def wait(self) -> Tick:
         """Sleep until the next deadline (see the module docstring); then advance it by one period."""
         deadline = self.deadline

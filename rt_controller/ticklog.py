@@ -13,7 +13,8 @@ import csv
 import math
 from pathlib import Path
 
-FLUSH_ROWS = 50  # ~0.5 ms of csv writing at a time, done between ticks
+FLUSH_ROWS = 8  # ~0.2 ms of csv writing at a time, after the tick's COMMAND is sent: shorter than the plant's
+# period of physics, so an NRT lockstep does not wait for it (50 rows took 1.3 ms, once every 50 ticks)
 
 
 class TickLog:

@@ -68,6 +68,8 @@ def test_names_limits_and_initial_condition(engine, model):
 
 
 def test_time_is_whole_steps_and_runs_are_deterministic(engine, model):
+    """Two twins on the same commands are bit-identical, also when one of them is ``prepare``d (twice,
+    as a server may) before each period's command: preparing moves work, never changes a result."""
     ship = load_ship_motion("sea_state_6")
     a, b = _make(engine, model, ship=ship), _make(engine, model, ship=ship)
     try:
@@ -79,6 +81,9 @@ def test_time_is_whole_steps_and_runs_are_deterministic(engine, model):
             x.release()
         for k in range(300):
             uk = u * (1.0 + 0.05 * math.sin(0.1 * k))
+            if k % 10 == 0:  # a period boundary: the server prepares between its STATE and the command
+                b.prepare()
+                b.prepare()
             for x in (a, b):
                 x.command(uk)
                 x.step()

@@ -233,6 +233,7 @@ class MujocoTwin(TwinInputs, PlantBackend):
         self._steps_per_sync = max(1, round(ph["rate_hz"] / self.cfg["viewer"]["sync_hz"]))
         self._t = 0.0
         self.steps = 0
+        self._relin_at = -1  # the step whose state the rope was last re-linearised at
         self.u_cmd = np.zeros(5)
         self.hold = False
         self._T = 0.0
@@ -269,6 +270,7 @@ class MujocoTwin(TwinInputs, PlantBackend):
         self._rest = -(F0 - self._Ft * th2 - self._Fd * d3)
 
     def _relinearise(self) -> None:
+        self._relin_at = self.steps
         q = self._qpos
         self._relinearise_at(float(q[self._a_th2]), float(q[self._a_d3]))
         m = self.m
@@ -312,6 +314,7 @@ class MujocoTwin(TwinInputs, PlantBackend):
         m, d = self.m, self.d
         mujoco.mj_resetData(m, d)
         self._t, self.steps = 0.0, 0
+        self._relin_at = -1
         ship = self.ship.sample(0.0)
         roll, pitch = ship.pos[3], ship.pos[4]
         dep = self.dependent(q, roll, pitch)
@@ -486,6 +489,15 @@ class MujocoTwin(TwinInputs, PlantBackend):
         self._act_sat: list[bool] = (np.abs(self._act_x) >= SATURATION_FRACTION * a.saturation).any(axis=1).tolist()
         self._act_j = 0
 
+    def prepare(self) -> None:
+        """The ship block's constraint targets and the rope's re-linearisation, when the next step
+        needs them: both read only the state now (θ0, θ2, d3 and the ship's time), not the command."""
+        if self._ship_j >= BLOCK:
+            self._ship_block()
+        k = self.steps
+        if k % self._relin_every == 0 and self._relin_at != k:
+            self._relinearise()
+
     def step(self) -> None:
         m, d = self.m, self.d
         k = self.steps
@@ -493,7 +505,7 @@ class MujocoTwin(TwinInputs, PlantBackend):
             self._ship_block()
         self._eq_col[:] = self._targets[self._ship_j]
         self._ship_j += 1
-        if k % self._relin_every == 0:
+        if k % self._relin_every == 0 and self._relin_at != k:
             self._relinearise()
         taut = self._ten_length.item(self.rope_id) > self._rest  # last step's length: damping only while taut
         if taut != self._taut:

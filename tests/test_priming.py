@@ -1,0 +1,80 @@
+"""[loop] prime (issue 19): one throwaway step of the spare stack just before each tick, so that
+the tick runs on warm caches. It must never change what the loop commands, and a spare stack
+that fails must not stop the loop."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+from rt_controller.config import load_controller_config
+from rt_controller.controller import AntiSwayController
+from rt_controller.models import create_model
+from runner.lockstep import RunSpec, run_lockstep
+
+pytestmark = pytest.mark.unit
+
+PERIOD = 0.01
+
+
+@pytest.fixture(scope="module")
+def model():
+    return create_model("kbc7", None, dynamics="compiled")
+
+
+@pytest.fixture(scope="module")
+def states(model):
+    """The STATEs of a 3 s self-tuning lockstep run on sea state 6 (s1-nominal)."""
+    seen = []
+    original = AntiSwayController.update
+
+    def recording(self, st, period):
+        seen.append(st)
+        return original(self, st, period)
+
+    AntiSwayController.update = recording  # type: ignore[method-assign]
+    try:
+        res = run_lockstep(RunSpec("s1-nominal", duration_s=3.0, engine="mujoco"), model=model)
+    finally:
+        AntiSwayController.update = original  # type: ignore[method-assign]
+    assert res.error is None and len(seen) >= 290
+    return seen
+
+
+def _controller(model, paced: bool) -> AntiSwayController:
+    c = AntiSwayController(model, load_controller_config(None, {}, model="kbc7"), "selftune", None)
+    c.set_limits(-model.saturation, model.saturation)
+    c.set_paced(paced)
+    return c
+
+
+@pytest.mark.parametrize("paced", [False, True], ids=["nrt", "paced"])
+def test_priming_leaves_every_command_bit_identical(model, states, paced):
+    plain, primed = _controller(model, paced), _controller(model, paced)
+    for c in (plain, primed):
+        c.warm_up(c.adapter.measurement(states[0]), PERIOD, steps=5)
+        c.begin(resuming=False)
+    assert primed._spare is not None
+    for prev, st in zip(states[:1] + states[:-1], states):
+        primed.keep_warm(prev, PERIOD)  # the loop's last STATE, just before the tick
+        a, b = plain.update(st, PERIOD), primed.update(st, PERIOD)
+        assert np.array_equal(a.efforts, b.efforts) and a.hold == b.hold
+    assert np.array_equal(plain.stack.modifier.xi, primed.stack.modifier.xi)
+
+
+def test_a_failing_spare_stack_is_dropped_and_the_loop_goes_on(model, states, caplog):
+    c = _controller(model, False)
+    c.warm_up(c.adapter.measurement(states[0]), PERIOD, steps=2)
+    c.begin(resuming=False)
+
+    def broken(*args, **kwargs):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    c._spare.step = broken  # type: ignore[union-attr, method-assign]
+    with caplog.at_level(logging.WARNING, logger="crane-controller"):
+        c.keep_warm(states[0], PERIOD)
+    assert c._spare is None and "priming stops" in caplog.text
+    c.keep_warm(states[1], PERIOD)  # a no-op now
+    assert np.all(np.isfinite(c.update(states[1], PERIOD).efforts))
