@@ -233,23 +233,24 @@ def test_late_states_within_the_grace_are_used_not_counted_stale(tmp_path):
 @pytest.mark.process
 @pytest.mark.timing
 def test_state_trigger_uses_each_state_sooner(tmp_path):
-    """[loop] trigger = "state" (issue 19): the loop wakes before the STATE's expected arrival and
-    computes the moment it arrives, so a STATE waits less before it is used than with the phase
-    trigger, which ticks phase_offset_frac after the usual arrival; every tick still gets a fresh
-    STATE, with no more stale or late ones than the phase trigger has, on the same clean link."""
+    """[loop] trigger = "state" (the default, issue 19): the loop wakes before the STATE's expected
+    arrival and computes the moment it arrives, so a STATE waits less before it is used than with
+    the phase trigger, which ticks phase_offset_frac after the usual arrival; every tick still gets
+    a fresh STATE, with no more stale or late ones than the phase trigger has, on the same clean link."""
 
     run = lambda name, cfg: _srt_level_hold(tmp_path / name, cfg)
 
-    text = (ROOT / "configs" / "controller.toml").read_text()
-    assert 'trigger = "phase"' in text
-    state_cfg = tmp_path / "state.toml"
-    state_cfg.write_text(text.replace('trigger = "phase"', 'trigger = "state"'))
+    default = ROOT / "configs" / "controller.toml"
+    text = default.read_text()
+    assert 'trigger = "state"' in text
+    phase_cfg = tmp_path / "phase.toml"
+    phase_cfg.write_text(text.replace('trigger = "state"', 'trigger = "phase"'))
     age = lambda s: s["timing_us"]["state_age"]["p50"]
     stale = lambda s: s["miss_causes"].get("stale_state", 0)
 
     def check(attempt: int) -> list:
-        phase = run(f"phase{attempt}", ROOT / "configs" / "controller.toml")
-        state = run(f"state{attempt}", state_cfg)
+        phase = run(f"phase{attempt}", phase_cfg)
+        state = run(f"state{attempt}", default)
         assert phase["trigger"] == "phase" and state["trigger"] == "state"
         problems = []
         if age(state) >= age(phase):
