@@ -26,6 +26,7 @@ import csv
 import json
 import multiprocessing as mp
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -54,12 +55,12 @@ def crane_run(out: Path, *args: str) -> dict:
 
 
 def variant_config(tmp: Path, trigger: str, prime: bool) -> Path:
+    """configs/controller.toml with ``[loop] trigger`` and ``prime`` set."""
     text = CONTROLLER_TOML.read_text()
-    edits = (('trigger = "phase"', f'trigger = "{trigger}"'), ("prime = true", f"prime = {str(prime).lower()}"))
-    for old, new in edits:
-        if old not in text:
-            raise SystemExit(f"bench: {CONTROLLER_TOML} has no line {old!r}")
-        text = text.replace(old, new)
+    for key, value in (("trigger", f'"{trigger}"'), ("prime", str(prime).lower())):
+        text, n = re.subn(rf"^{key} = \S+", f"{key} = {value}", text, count=1, flags=re.M)
+        if n != 1:
+            raise SystemExit(f"bench: {CONTROLLER_TOML} has no line '{key} = ...'")
     path = tmp / f"controller-{trigger}-{'prime' if prime else 'noprime'}.toml"
     path.write_text(text)
     return path
