@@ -26,6 +26,7 @@ from __future__ import annotations
 import asyncio
 import ctypes
 import gc
+import itertools
 import logging
 import math
 import os
@@ -44,6 +45,7 @@ from .models import create_model
 from .models.base import CraneModel
 from .outcomes import Fault, LoopOutcome, MissCause
 from .phase_lock import PhaseOffset, arrival_anchor_ns
+from .priming import PrimeGuard
 from .record import RunRecord, RunResult
 from .scheduler import FixedRateScheduler, Tick
 
@@ -149,6 +151,8 @@ class ControllerManager:
         self.hrt_fault: str | None = None
         self.fault: Fault | None = None  # why the run stopped commanding (None: it did not)
         self.phase: PhaseOffset | None = None
+        self.prime_guard: PrimeGuard | None = None
+        self.warm_step_max_ns = 0  # the warm-up's slowest throwaway step (priming's first estimate)
         self.t_wall0 = time.monotonic()
         self.last_cmd_wall = 0.0
         self._stops_seen = 0
@@ -347,7 +351,14 @@ class ControllerManager:
         adapter = self.controller.adapter
         meas = adapter.measurement(self.link.latest) if self.link.latest is not None else adapter.at_rest(0.0)
         t0 = time.monotonic()
-        self.controller.warm_up(meas, self.period, steps, between=self.link.drain)
+        stamps = [time.monotonic_ns()]
+
+        def between() -> None:  # after each throwaway step: its end, and the socket drained
+            stamps.append(time.monotonic_ns())
+            self.link.drain()
+
+        self.controller.warm_up(meas, self.period, steps, between=between)
+        self.warm_step_max_ns = max((b - a for a, b in itertools.pairwise(stamps)), default=0)
         log.info("warm-up: %d stack steps in %.1f ms", steps, (time.monotonic() - t0) * 1e3)
 
     # ----------------------------------------------------------- one tick
@@ -452,6 +463,8 @@ class ControllerManager:
         # priming: one throwaway step of the spare stack just before each tick, so that the tick
         # itself runs on warm caches (after a period asleep its compute took 3-7x the tight loop's)
         prime_ns = int(lc["prime_lead_frac"] * p_ns) if lc["prime"] and self.period >= lc["prime_min_period_s"] else 0
+        guard = PrimeGuard(lead_ns or prime_ns, self.warm_step_max_ns)  # priming that fits, only
+        self.prime_guard = guard if prime_ns else None
         # phase-lock to the plant's paced stream: the first deadline is phase_offset after the
         # stream's phase, the earliest recv - t_sim of [loop] align_states STATEs read before
         # START (phase_lock.arrival_anchor_ns: robust to a state read late), rolled on to the
@@ -492,7 +505,7 @@ class ControllerManager:
                 return LoopOutcome.PLANT_STOP
             if prime_ns and not lead_ns and link.latest is not None:  # trigger "phase": prime before the deadline
                 await sched.sleep_until(sched.deadline - prime_ns)
-                self.controller.keep_warm(link.latest, self.period)
+                guard.run(self.controller.keep_warm, link.latest, self.period)
             tick: Tick = await sched.wait()
             now = tick.now_ns
             if tick.skipped:
@@ -503,7 +516,7 @@ class ControllerManager:
             self.stats.ticks += 1
             st = link.latest
             if prime_ns and lead_ns and st is not None and st.seq <= used:  # trigger "state": prime in the lead
-                self.controller.keep_warm(st, self.period)
+                guard.run(self.controller.keep_warm, st, self.period)
             if st is not None and st.seq <= used and (grace_ns or lead_ns):
                 # no fresh STATE yet: wait up to the grace for a late one (a plant hiccup of a few
                 # ms); its command still reaches the plant before its next period. Trigger "state":
@@ -587,6 +600,7 @@ class ControllerManager:
             "hrt_fault": self.hrt_fault,
             "phase_offset_us": round(self.phase.offset_ns / 1e3, 1) if self.phase else None,
             "trigger": self.loop_cfg["trigger"],
+            "priming": self.prime_guard.summary() if self.prime_guard is not None else None,
             "rejected_by_reason": dict(rx.rejected) if rx else {},
             "model": self.model.name,
             "envelope": self.record.envelope.summary(),

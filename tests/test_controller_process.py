@@ -204,13 +204,18 @@ def _srt_level_hold(out: Path, cfg, *extra: str) -> dict:
 def test_late_states_within_the_grace_are_used_not_counted_stale(tmp_path):
     """STATEs delayed 0-6 ms (proxy: state delay 3 ms, jitter 3 ms): with the default
     [loop] late_state_grace_frac = 0.55 the loop waits for a late STATE and ticks on it; with
-    grace 0 the same link makes stale ticks. The rescued ticks are counted (late_states)."""
+    grace 0 the same link makes stale ticks. The rescued ticks are counted (late_states). With the
+    phase trigger, whose tick comes after the STATE's usual arrival, so that a STATE is late only
+    when the grace rescues it; the state trigger waits for every STATE and counts one late past
+    its expected arrival + phase_margin_s (test_state_trigger_uses_each_state_sooner)."""
 
     run = lambda name, cfg: _srt_level_hold(tmp_path / name, cfg, "--impair", "state:delay=3ms,jitter=3ms,seed=3")
 
-    default = ROOT / "configs" / "controller.toml"
-    text = default.read_text()
-    assert "late_state_grace_frac = 0.55" in text
+    text = (ROOT / "configs" / "controller.toml").read_text()
+    assert "late_state_grace_frac = 0.55" in text and 'trigger = "state"' in text
+    text = text.replace('trigger = "state"', 'trigger = "phase"')
+    default = tmp_path / "phase.toml"
+    default.write_text(text)
     nograce = tmp_path / "nograce.toml"
     nograce.write_text(text.replace("late_state_grace_frac = 0.55", "late_state_grace_frac = 0.0"))
     stale = lambda s: s["miss_causes"].get("stale_state", 0)

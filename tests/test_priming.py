@@ -5,6 +5,7 @@ that fails must not stop the loop."""
 from __future__ import annotations
 
 import logging
+import time
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ import pytest
 from rt_controller.config import load_controller_config
 from rt_controller.controller import AntiSwayController
 from rt_controller.models import create_model
+from rt_controller.priming import PrimeGuard
 from runner.lockstep import RunSpec, run_lockstep
 
 pytestmark = pytest.mark.unit
@@ -78,3 +80,18 @@ def test_a_failing_spare_stack_is_dropped_and_the_loop_goes_on(model, states, ca
     assert c._spare is None and "priming stops" in caplog.text
     c.keep_warm(states[1], PERIOD)  # a no-op now
     assert np.all(np.isfinite(c.update(states[1], PERIOD).efforts))
+
+
+def test_the_guard_primes_only_what_fits_and_tries_again_later():
+    """PrimeGuard: a priming whose last cost exceeds three quarters of the time left is skipped, and the estimate
+    falls by a tenth per skip, so priming resumes; the first estimate (the warm-up's slowest step)
+    keeps the coldest first ticks unprimed."""
+    calls = []
+    guard = PrimeGuard(budget_ns=2_000_000, initial_cost_ns=5_000_000)
+    ran = [guard.run(calls.append, k) for k in range(20)]
+    assert ran[:12] == [False] * 12 and ran[12] and calls[0] == 12  # 5 ms x 0.9^12 = 1.41 ms <= 3/4 of 2 ms
+    assert guard.primed == len(calls) and guard.skipped == ran.count(False)
+    assert guard.cost_ns < 1_000_000  # a cheap call: measured, not the estimate
+    slow = PrimeGuard(budget_ns=2_000_000, initial_cost_ns=0)
+    assert slow.run(lambda: time.sleep(0.002)) and not slow.run(calls.append, "x")
+    assert slow.summary()["primed"] == 1 and slow.summary()["skipped"] == 1
