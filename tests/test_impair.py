@@ -101,7 +101,10 @@ def test_same_seed_same_decisions_other_seed_different():
 @pytest.mark.timing
 def test_proxy_process_keeps_the_delay(tmp_path):
     """crane-impair on loopback: 'delay=2ms,jitter=1ms' is delivered as 1-3 ms (timer
-    precision ~0.1 ms; the 1 ms timers of an event loop would shift it by up to 1 ms)."""
+    precision ~0.1 ms; the 1 ms timers of an event loop would shift it by up to 1 ms). The upper
+    bounds widen by how much later than usual this machine's own 3 ms sleeps woke in the same
+    minutes (interleaved with the datagrams): a KVM vCPU's wake-ups were 0.3-0.8 ms late in slow
+    hours, which says nothing about the proxy's timers."""
     import json
     import socket
     import struct
@@ -130,19 +133,24 @@ def test_proxy_process_keeps_the_delay(tmp_path):
     try:
         ports = json.loads(p.stdout.readline().split(" ", 1)[1])
         src = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        lat = []
+        lat, late = [], []
         for k in range(300):
             src.sendto(struct.pack("!d", time.monotonic()), ("127.0.0.1", ports["cmd_port"]))
             (sent,) = struct.unpack("!d", sink.recv(64))
             lat.append(time.monotonic() - sent)
+            t0 = time.monotonic()
             time.sleep(0.003)
+            late.append(time.monotonic() - t0 - 0.003)  # the same-run baseline: a kernel sleep's overshoot
     finally:
         p.terminate()
         out, _ = p.communicate(timeout=10)
-    lat = sorted(lat)
+    lat, late = sorted(lat), sorted(late)
     med = lat[len(lat) // 2]
-    assert 0.0017 <= med <= 0.0025, med  # mean of U(1, 3 ms) = 2 ms (+ loopback and wake-up)
-    assert lat[3] >= 0.00095 and lat[int(0.95 * len(lat))] <= 0.0034, (lat[3], lat[int(0.95 * len(lat))])
+    slow_med = max(0.0, late[len(late) // 2] - 0.0001)  # beyond a quiet machine's ~0.1 ms
+    slow_p95 = max(0.0, late[int(0.95 * len(late))] - 0.0002)
+    assert 0.0017 <= med <= 0.0025 + slow_med, (med, slow_med)  # mean of U(1, 3 ms) = 2 ms (+ loopback, wake-up)
+    p95 = lat[int(0.95 * len(lat))]
+    assert lat[3] >= 0.00095 and p95 <= 0.0034 + slow_p95, (lat[3], p95, slow_p95)
     stats = json.loads(out.split("STATS ", 1)[1])
     assert stats["cmd"]["in"] == 300 and stats["cmd"]["out"] == 300
 
