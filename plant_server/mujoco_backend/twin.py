@@ -501,12 +501,9 @@ class MujocoTwin(TwinInputs, PlantBackend):
     def step(self) -> None:
         m, d = self.m, self.d
         k = self.steps
-        if self._ship_j >= BLOCK:
-            self._ship_block()
+        self.prepare()  # done already if the server prepared this step: then a no-op
         self._eq_col[:] = self._targets[self._ship_j]
         self._ship_j += 1
-        if k % self._relin_every == 0 and self._relin_at != k:
-            self._relinearise()
         taut = self._ten_length.item(self.rope_id) > self._rest  # last step's length: damping only while taut
         if taut != self._taut:
             m.tendon_damping[self.rope_id] = self.c_rope if taut else 0.0
