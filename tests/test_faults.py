@@ -160,7 +160,11 @@ def test_impaired_link_still_tracks(tmp_path, crane_model):
     # 6 cm is what 2x clean was when clean z was 3 cm, with the model's q̈)
     r2, cp, out2 = _run(tmp_path, "copies", *base, "--impair", spec, "--copies", "2")
     assert r2.returncode == 0, r2.stdout + r2.stderr
-    assert cp["command_copies"] == 2 and cp["plant"]["commands"]["duplicated"] > 0.9 * cp["ticks"], cp["plant"]
+    # both copies of a command arrive with p = 0.95² = 0.9025 through 5% loss, so the plant sees a
+    # repeat of ~90% of the commands sent (not of the ticks: a tick without a fresh STATE sends none);
+    # 0.85 is ~10 sigma below that over 3000 commands, and a plant seeing single copies shows ~1%
+    sent = cp["datagrams"]["sent"]
+    assert cp["command_copies"] == 2 and cp["plant"]["commands"]["duplicated"] > 0.85 * sent, (sent, cp["plant"])
     u2, _ = _commands(out2)
     assert np.all(np.isfinite(u2)) and np.all(np.abs(u2) <= lim + 1e-6) and cp["nonfinite_suppressed"] == 0
     over = {
