@@ -197,12 +197,16 @@ class ControllerManager:
         await self.link.bind()
         self.t_wall0 = t_start = time.monotonic()
         try:
-            await self._open_session(tries=200)
-            # knobs first (mlockall faults in and locks the heap), then the warm-up absorbs first-call costs
+            # knobs before the session opens: mlockall faults in and locks the whole heap, a long
+            # syscall (seconds in a cold container) during which no STATE is read; after ACCEPT the
+            # plant's READY stream would overflow the receive buffer meanwhile (counted as lost)
+            k0 = time.monotonic()
             self.knobs = (
                 realtime_knobs(self.loop_cfg["rt_priority"], o.cpu) if o.mode != "nrt" else {"mode": "nrt: no RT knobs"}
             )
-            await self._warm_up()
+            log.info("real-time knobs set in %.1f ms", (time.monotonic() - k0) * 1e3)
+            await self._open_session(tries=200)
+            await self._warm_up()  # then the warm-up absorbs first-call costs
             for k, v in self.knobs.items():
                 log.info("real-time knob %s: %s", k, v)
             while True:
@@ -245,6 +249,7 @@ class ControllerManager:
             {
                 "session_id": f"{acc.session_id:#x}",
                 "opened_s": self._wall(),
+                "first_start_s": None,  # the READY stream ran from opened_s to here
                 "starts": 0,
                 "commands": 0,
                 "ended_s": None,
@@ -307,6 +312,8 @@ class ControllerManager:
         self._running_seen, self._start_wall = False, time.monotonic()
         self.link.start()
         self.sessions[-1]["starts"] += 1
+        if self.sessions[-1]["first_start_s"] is None:
+            self.sessions[-1]["first_start_s"] = self._wall()
         if self.opt.mode == "nrt":
             return await self._run_nrt()
         return await self._run_fixed_rate(pre)
@@ -463,7 +470,7 @@ class ControllerManager:
         # priming: one throwaway step of the spare stack just before each tick, so that the tick
         # itself runs on warm caches (after a period asleep its compute took 3-7x the tight loop's)
         prime_ns = int(lc["prime_lead_frac"] * p_ns) if lc["prime"] and self.period >= lc["prime_min_period_s"] else 0
-        guard = PrimeGuard(lead_ns or prime_ns, self.warm_step_max_ns)  # priming that fits, only
+        guard = PrimeGuard(self.warm_step_max_ns)  # priming that fits, only
         self.prime_guard = guard if prime_ns else None
         # phase-lock to the plant's paced stream: the first deadline is phase_offset after the
         # stream's phase, the earliest recv - t_sim of [loop] align_states STATEs read before
@@ -505,7 +512,7 @@ class ControllerManager:
                 return LoopOutcome.PLANT_STOP
             if prime_ns and not lead_ns and link.latest is not None:  # trigger "phase": prime before the deadline
                 await sched.sleep_until(sched.deadline - prime_ns)
-                guard.run(self.controller.keep_warm, link.latest, self.period)
+                guard.run(sched.deadline, self.controller.keep_warm, link.latest, self.period)
             tick: Tick = await sched.wait()
             now = tick.now_ns
             if tick.skipped:
@@ -516,7 +523,7 @@ class ControllerManager:
             self.stats.ticks += 1
             st = link.latest
             if prime_ns and lead_ns and st is not None and st.seq <= used:  # trigger "state": prime in the lead
-                guard.run(self.controller.keep_warm, st, self.period)
+                guard.run(this_deadline + lead_ns, self.controller.keep_warm, st, self.period)
             if st is not None and st.seq <= used and (grace_ns or lead_ns):
                 # no fresh STATE yet: wait up to the grace for a late one (a plant hiccup of a few
                 # ms); its command still reaches the plant before its next period. Trigger "state":
@@ -547,9 +554,12 @@ class ControllerManager:
                 continue  # a STATE sent before the plant took our START: its echo would be refused
             if self._elapsed(st) >= self.opt.duration_s:
                 return LoopOutcome.DONE
-            if not self._tick(st, now, tick.late_us, this_deadline):
+            # the period's end counts from the STATE's expected arrival (trigger "state": the
+            # wake-up's lead is no part of it, so the deadline does not move with state_lead_frac)
+            due = this_deadline + lead_ns
+            if not self._tick(st, now, tick.late_us, due):
                 return LoopOutcome.LOST
-            if time.monotonic_ns() > this_deadline + p_ns:
+            if time.monotonic_ns() > due + p_ns:
                 if (f := self._miss(MissCause.LONG_COMPUTE, st.t, now, self.tick_cpu_us)) is not None:
                     return f
             if self._plant_stopped() and not (st.flags & proto.StateFlag.RUNNING):

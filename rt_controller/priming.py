@@ -2,10 +2,12 @@
 
 Priming (one throwaway step of the spare stack, ``AntiSwayController.keep_warm``) pays off only if it
 ends before the STATE is due; a priming that overlaps the STATE's arrival delays the tick it was meant
-to speed up (in HRT that can be a deadline miss). So a priming runs only when its last measured cost
-fits in three quarters of the time left (``budget_ns``: at 100 Hz 2 ms with the state trigger, 3 ms
-with the phase trigger; a warm priming takes 0.5-1.5 ms here); a skipped one lowers the estimate by a tenth, so
-priming is tried again once the machine is quick again. The first estimate is the warm-up's slowest
+to speed up (in HRT that can be a deadline miss; with the state trigger a STATE read after a
+priming that overran its arrival counts as late). So a priming runs only when its last measured cost
+fits in three quarters of the time left until ``due_ns``, read when it is decided: a wake-up that
+came late leaves less (at 100 Hz at most 3 ms with either trigger;
+a warm priming takes 0.5-1.5 ms here). A skipped one lowers the estimate by a tenth, so priming is
+tried again once the machine is quick again. The first estimate is the warm-up's slowest
 step, so the loop's first ticks, the coldest, are not primed. No maths; real-time safe.
 """
 
@@ -16,19 +18,19 @@ from collections.abc import Callable
 
 
 class PrimeGuard:
-    def __init__(self, budget_ns: int, initial_cost_ns: int) -> None:
-        self.budget_ns = int(budget_ns)
+    def __init__(self, initial_cost_ns: int) -> None:
         self.cost_ns = int(initial_cost_ns)  # the last priming's wall time (or the estimate)
         self.primed = 0
         self.skipped = 0
 
-    def run(self, prime: Callable[..., None], *args) -> bool:
-        """``prime(*args)`` if its expected cost fits three quarters of the budget; True if it ran."""
-        if 4 * self.cost_ns > 3 * self.budget_ns:
+    def run(self, due_ns: int, prime: Callable[..., None], *args) -> bool:
+        """``prime(*args)`` if its expected cost fits three quarters of the time left until ``due_ns``
+        (CLOCK_MONOTONIC, ns: the STATE's expected arrival or the deadline); True if it ran."""
+        t0 = time.monotonic_ns()
+        if 4 * self.cost_ns > 3 * (due_ns - t0):
             self.cost_ns = self.cost_ns * 9 // 10
             self.skipped += 1
             return False
-        t0 = time.monotonic_ns()
         prime(*args)
         self.cost_ns = time.monotonic_ns() - t0
         self.primed += 1

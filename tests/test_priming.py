@@ -83,15 +83,21 @@ def test_a_failing_spare_stack_is_dropped_and_the_loop_goes_on(model, states, ca
 
 
 def test_the_guard_primes_only_what_fits_and_tries_again_later():
-    """PrimeGuard: a priming whose last cost exceeds three quarters of the time left is skipped, and the estimate
-    falls by a tenth per skip, so priming resumes; the first estimate (the warm-up's slowest step)
-    keeps the coldest first ticks unprimed."""
+    """PrimeGuard: a priming whose last cost exceeds three quarters of the time left until it is due is
+    skipped, and the estimate falls by a tenth per skip, so priming resumes; the first estimate (the
+    warm-up's slowest step) keeps the coldest first ticks unprimed; the time left is read when the
+    priming is decided, so a late wake-up (less time left) skips one that would have fitted."""
     calls = []
-    guard = PrimeGuard(budget_ns=2_000_000, initial_cost_ns=5_000_000)
-    ran = [guard.run(calls.append, k) for k in range(20)]
-    assert ran[:12] == [False] * 12 and ran[12] and calls[0] == 12  # 5 ms x 0.9^12 = 1.41 ms <= 3/4 of 2 ms
+    guard = PrimeGuard(initial_cost_ns=5_000_000)
+    in_2ms = lambda: time.monotonic_ns() + 2_000_000
+    ran = [guard.run(in_2ms(), calls.append, k) for k in range(20)]
+    # 5 ms x 0.9^12 = 1.41 ms <= 3/4 of 2 ms (less the few us since in_2ms() read the clock)
+    assert ran[:12] == [False] * 12 and ran[12] and calls[0] == 12
     assert guard.primed == len(calls) and guard.skipped == ran.count(False)
     assert guard.cost_ns < 1_000_000  # a cheap call: measured, not the estimate
-    slow = PrimeGuard(budget_ns=2_000_000, initial_cost_ns=0)
-    assert slow.run(lambda: time.sleep(0.002)) and not slow.run(calls.append, "x")
+    slow = PrimeGuard(initial_cost_ns=0)
+    assert slow.run(in_2ms(), lambda: time.sleep(0.002)) and not slow.run(in_2ms(), calls.append, "x")
     assert slow.summary()["primed"] == 1 and slow.summary()["skipped"] == 1
+    late = PrimeGuard(initial_cost_ns=1_000_000)  # fits 2 ms, not the 1 ms a late wake-up leaves
+    assert not late.run(time.monotonic_ns() + 1_000_000, calls.append, "y")
+    assert late.run(in_2ms(), calls.append, "z") and calls[-1] == "z"
