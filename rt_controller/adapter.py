@@ -44,6 +44,7 @@ class StateAdapter:
             imu.rpy_rate[1],
             imu.rpy[2],
             (imu.acc[1], -imu.acc[0], imu.acc[2]),
+            imu.pos,
         )
 
     def at_rest(self, t: float, q=None) -> Measurement:

@@ -620,7 +620,7 @@ class ControllerManager:
         return RunResult(
             o.scenario,
             o.mode,
-            self.controller.stack.modifier.mode,
+            self.controller.stack.mode,
             o.rate_hz,
             o.duration_s,
             (o.rmse_window[0], o.rmse_window[1]),

@@ -5,8 +5,8 @@
 
 A function of measurements and its own state only (no sockets, no clocks): the same code
 runs in NRT, SRT, HRT and in tests. Time enters as the measurement's simulation time.
-The reference filter (ours, configs/controller.toml [reference]) turns the optimizer's
-rate-limited setpoints into the smooth q_d, q̇_d, q̈_d, q⃛_d the SMC differentiates.
+The reference filter and the SMC, shared with the 9-DOF paper's stack, are
+rt_controller/setpoint_tracking.py.
 """
 
 from __future__ import annotations
@@ -16,17 +16,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import deck_frame, delay_compensation
-from .acceleration import AccelerationConfig, AccelerationObserver
+from . import deck_frame
 from .models.base import CraneModel
 from .optimizer import TrajectoryOptimizer
-from .reference_filter import ReferenceFilter
-from .smc import SlidingModeController, SmcGains
+from .setpoint_tracking import MAX_IN_FLIGHT, SetpointTracker
 from .supervisor import Event, Level, Signals, Supervisor, SupervisorConfig
 from .trajectory import DesiredTrajectory
 from .trajectory_modifier import SwayDamper, TrajectoryModifier
 
-MAX_IN_FLIGHT = 4  # commands kept for the predictor (configs allow [prediction] max_periods up to this)
+__all__ = ["MAX_IN_FLIGHT", "AntiSwayStack", "Measurement", "StackOutput"]
 
 
 @dataclass
@@ -43,6 +41,7 @@ class Measurement:
     pitch_rate: float
     yaw: float = 0.0
     acc_world: tuple = (0.0, 0.0, 0.0)  # ship translational acceleration at the IMU (m/s², world axes)
+    imu_pos: tuple = (0.0, 0.0, 0.0)  # ship surge, sway, heave at the IMU (m), as in the STATE (SPEC.md 2)
 
 
 @dataclass
@@ -59,6 +58,7 @@ class StackOutput:
     level: int = 0  # supervisor level (supervisor.Level: 0 full, 1 frozen, 2 off)
     authority: float = 1.0  # the modification's authority, 0..1
     events: tuple = ()  # supervisor transitions in this step (supervisor.Event)
+    world_strength: float = 0.0  # 9-DOF stack: S_WF, eqs. (30)-(32) (0: deck frame)
 
 
 class AntiSwayStack:
@@ -77,14 +77,14 @@ class AntiSwayStack:
         self.damper = SwayDamper.from_config(cfg["modifier"])
         self.apparent = cfg["modifier"]["plumb"] == "apparent"
         self.optimizer = TrajectoryOptimizer(model, cfg["optimizer"], model.strokes)
-        self.smc = SlidingModeController(model, SmcGains.from_config(cfg["smc"], model))
+        self.tracker = SetpointTracker(model, cfg)  # reference filter -> predictor -> SMC
+        self.smc = self.tracker.smc
         self.started = False
         self.resuming = False  # the next start continues the trajectory (after a safe hold)
         self.t0: float | None = None  # start of the trajectory (plant time, s)
         self.tip0 = np.zeros(3)  # tip and cable length at the start: the trajectory's anchor
         self.l8_0 = 0.0
         self.x_prev = np.zeros(len(range(model.n_dof)[model.arm]))  # last arm setpoints (eq. (84)'s x')
-        self.ref: ReferenceFilter | None = None
         self.blend: tuple | None = None  # (start time, held pose - planned pose) after a resume
         self.supervisor = Supervisor(SupervisorConfig.from_config(cfg["supervisor"]), self.modifier.mode == "selftune")
         self.events: list[Event] = []  # every supervisor transition of this stack
@@ -100,8 +100,15 @@ class AntiSwayStack:
         self._xi0 = np.array(cfg["modifier"]["xi_initial"], dtype=float)
         self._mod_limit = cfg["modifier"]["modification_limit_m"]
         self._clipped = False  # last step's modification was clipped (the ξ law's anti-windup)
-        self.acceleration = AccelerationObserver(AccelerationConfig.from_config(cfg["acceleration"]))
-        self._sent: list[np.ndarray] = []  # the last commands, oldest first (delay_compensation's in flight)
+
+    @property
+    def mode(self) -> str:
+        """The modifier mode: "off", "static" or "selftune"."""
+        return self.modifier.mode
+
+    @property
+    def ref(self):
+        return self.tracker.ref
 
     def _start_setpoints(self, q: np.ndarray) -> None:
         """Setpoints and their filter start at the measured configuration, the pendulum at rest."""
@@ -110,10 +117,8 @@ class AntiSwayStack:
         self.optimizer.start_at(self.x_prev)
         q_d0 = q.copy()
         q_d0[m.sway] = m.sway_rest
-        self.ref = ReferenceFilter(self.cfg["reference"]["omega"], self.cfg["reference"]["zeta"], q_d0)
+        self.tracker.start(q_d0)
         self.damper.reset()
-        self.acceleration.reset()
-        self._sent.clear()
 
     def reset(self, m: Measurement) -> None:
         """Start the trajectory at the measured configuration (tip, cable length)."""
@@ -196,30 +201,12 @@ class AntiSwayStack:
         self.x_prev = res.x
         raw = np.empty(model.n_dof)
         raw[model.arm], raw[model.winch], raw[model.sway] = res.x, res.theta_w, x_dm[4:]
-        assert self.ref is not None
-        ref = self.ref.step(raw, dt)
-
-        def qdd_of(qdd_model: np.ndarray) -> np.ndarray:
-            return self.acceleration.estimate(m.t, m.qd, qdd_model)
-
-        qs, qds, fs = q, m.qd, m.f_applied
-        if 0 < delay_periods <= len(self._sent):  # the state the command will meet, d periods on
-            M, a = model.M_a(q, m.qd, m.roll, m.pitch)
-            qdd_of(np.linalg.solve(M, model.generalized_forces(m.f_applied) - a))  # the observer sees the measurement
-            flight, bias = self._sent[-delay_periods:], self.acceleration.bias
-            period = dt if period_s is None else period_s
-            qs, qds, fs, ref = delay_compensation.predict(
-                model, q, m.qd, m.f_applied, flight, ref, bias, period, m.roll, m.pitch
-            )
-        out = self.smc.step(qs, qds, fs, ref, m.roll, m.pitch, m.roll_rate, m.pitch_rate, qdd_of)
-        self._sent.append(np.clip(out.efforts, -model.saturation, model.saturation))
-        if len(self._sent) > MAX_IN_FLIGHT:
-            del self._sent[0]
+        efforts, ref = self.tracker.step(m, q, raw, dt, delay_periods, period_s)
         payload_desired = np.array([x_d[0], x_d[1], x_d[2] - x_d[3] - model.payload_below_hook])
         new = tuple(self.supervisor.events[len(self.events) :])
         self.events.extend(new)
         return StackOutput(
-            out.efforts,
+            efforts,
             ref[0],
             x_d,
             x_dm[:4],

@@ -238,7 +238,7 @@ def _run(spec: RunSpec, model: CraneModel | None, progress: Callable[[float, flo
     result = RunResult(
         spec.scenario,
         "nrt",
-        ctrl.stack.modifier.mode,
+        ctrl.stack.mode,
         spec.rate_hz,
         duration,
         sc.rmse_window,

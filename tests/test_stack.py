@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from rt_controller.config import load_controller_config
-from rt_controller.stack import AntiSwayStack, Measurement, ReferenceFilter
+from rt_controller.reference_filter import ReferenceFilter
+from rt_controller.stack import AntiSwayStack, Measurement
 
 pytestmark = pytest.mark.unit
 
