@@ -81,6 +81,8 @@ SCENARIO: dict[str, Any] = {
         "trajectory_scale": "float",
         # optional: the modifier mode of this scenario (a --modifier option overrides it); None: the config's
         "modifier": Optional(("enum", ("off", "static", "selftune")), None),
+        # optional: the stack of this scenario ("7dof", "9dof": rt_controller/stacks.py); None: the config's
+        "stack": Optional(("enum", ("7dof", "9dof")), None),
     },
 }
 """configs/scenarios/*.toml: [plant] is read by the plant only, [controller] by the controller only."""

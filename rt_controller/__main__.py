@@ -22,7 +22,7 @@ import protocol as proto
 from kbc_config import ConfigError, cli, set_override_dirs
 from protocol.limits import copies_problem
 
-from .config import load_controller_config, load_scenario_control
+from .config import load_controller_config, load_scenario_control, with_stack
 from .manager import ControllerManager, RunOptions, TickHook
 from .models import MODELS
 
@@ -108,7 +108,7 @@ def options(a: argparse.Namespace, hooks: list[TickHook] | None = None) -> RunOp
     if a.recover < 0:
         raise ValueError(f"--recover: expected >= 0 s, got {a.recover}")
     sc = load_scenario_control(a.scenario)
-    load_controller_config(a.config, model=a.model)  # checked now, before anything starts
+    with_stack(load_controller_config(a.config, model=a.model), sc.stack)  # checked now, before anything starts
     key = None
     if a.key_file:
         key = proto.key_from_file(a.key_file)
@@ -120,6 +120,7 @@ def options(a: argparse.Namespace, hooks: list[TickHook] | None = None) -> RunOp
         rate_hz=a.rate,
         scenario=a.scenario,
         modifier=a.modifier or sc.modifier,
+        stack=sc.stack,
         duration_s=a.duration or sc.duration_s,
         key=key,
         cpu=a.cpu,

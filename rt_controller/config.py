@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from kbc_config import SCENARIO, ConfigError, fail, load, resolve, scenario_path
+from kbc_config import SCENARIO, ConfigError, Optional, fail, load, resolve, scenario_path
 from protocol.limits import copies_problem
 from protocol.models import MODELS
 
@@ -24,8 +24,36 @@ __all__ = [
     "controller_config_path",
     "load_controller_config",
     "load_scenario_control",
+    "with_stack",
 ]
 
+NINEDOF_SCHEMA = {  # the 9-DOF paper's stack (rt_controller/ninedof_stack.py); its section 4.1 values
+    "source": ("enum", ("automated", "recorded", "live")),
+    "recorded_csv": Optional("str", ""),
+    "mode": ("enum", ("off", "static", "selftune")),
+    "max_rate_m_s": ("vec", 3),
+    "max_accel_m_s2": ("vec", 3),
+    "deadman_s": "float",
+    "epsilon_1": "float",
+    "epsilon_2": "float",
+    "epsilon_3": "float",
+    "n_i": "int",
+    "k1": "float",
+    "k2": "float",
+    "z_r_nominal": "float",
+    "l8_min_m": "float",
+    "pass1_margin_m": "float",
+    "pass2_margin_m": "float",
+    "rho_per_s": "float",
+    "gamma_per_s": "float",
+    "xi_bounds": "range",
+    "xi_initial": ("vec", 2),
+    "upsilon_limit_m": "float",
+    "ramp_s": "float",
+    "z_thresh_m": "float",
+    "automatic_switch": "bool",
+    "base_offset_m": ("vec", 3),
+}
 _GAINS = ("list", "float")  # one per joint of the model (kbc7: 7, kbc9: 9), checked by SmcGains
 CONTROLLER_SCHEMA = {
     "trajectory": {
@@ -104,6 +132,8 @@ CONTROLLER_SCHEMA = {
     "diagnostics": {
         k: "float" for k in ("warn_lateness_us", "error_lateness_us", "warn_compute_us", "error_compute_us")
     },
+    "stack": Optional({"kind": ("enum", ("7dof", "9dof"))}, None),  # None: "7dof" (rt_controller/stacks.py)
+    "ninedof": Optional(NINEDOF_SCHEMA, None),
 }
 
 
@@ -170,8 +200,48 @@ def load_controller_config(
     for key in (*fractions, "state_lead_frac", "prime_lead_frac"):
         if not 0.0 <= lp[key] < 1.0:
             raise fail(path, "loop", key, f"expected a fraction of a period in [0, 1), got {lp[key]}")
+    _check_ninedof(path, out)
     out["_path"] = str(path)
     return out
+
+
+def with_stack(cfg: dict, kind: str | None) -> dict:
+    """``cfg`` with [stack] kind = ``kind`` (a scenario's choice; None: unchanged), checked again."""
+    if kind is None:
+        return cfg
+    out = {**cfg, "stack": {"kind": kind}}
+    _check_ninedof(Path(cfg["_path"]), out)
+    return out
+
+
+def _check_ninedof(path: Path, out: dict) -> None:
+    """[stack] kind = "9dof" needs a [ninedof] table whose numbers the stages accept."""
+    if (out.get("stack") or {}).get("kind") != "9dof":
+        return
+    n = out.get("ninedof")
+    if n is None:
+        raise fail(path, "ninedof", None, 'missing section: [stack] kind = "9dof" needs it')
+    if n["source"] == "recorded" and not n["recorded_csv"]:
+        raise fail(path, "ninedof", "recorded_csv", 'source = "recorded" needs a CSV path (t, xdot, ydot, zdot)')
+    positive = ("deadman_s", "epsilon_1", "epsilon_2", "epsilon_3", "k1", "l8_min_m", "ramp_s")
+    for key in positive:
+        if not n[key] > 0:
+            raise fail(path, "ninedof", key, f"must be > 0, got {n[key]}")
+    for key in ("max_rate_m_s", "max_accel_m_s2"):
+        if min(n[key]) <= 0:
+            raise fail(path, "ninedof", key, f"every axis must be > 0, got {n[key]}")
+    if not n["epsilon_2"] > n["epsilon_3"]:
+        raise fail(path, "ninedof", "epsilon_3", f"must be < epsilon_2 ({n['epsilon_2']}), got {n['epsilon_3']}")
+    if n["k2"] <= 1 or n["n_i"] < 1:
+        raise fail(path, "ninedof", "k2" if n["k2"] <= 1 else "n_i", "expected k2 > 1 and n_i >= 1")
+    for key in ("z_r_nominal", "pass1_margin_m", "pass2_margin_m", "rho_per_s", "gamma_per_s", "upsilon_limit_m"):
+        if n[key] < 0:
+            raise fail(path, "ninedof", key, f"must be >= 0, got {n[key]}")
+    if n["pass1_margin_m"] < n["pass2_margin_m"]:
+        raise fail(path, "ninedof", "pass1_margin_m", "pass 1's limits lie within pass 2's: >= pass2_margin_m")
+    lo, hi = n["xi_bounds"]
+    if not lo < 0 < hi:
+        raise fail(path, "ninedof", "xi_bounds", f"expected bounds around 0, got {n['xi_bounds']}")
 
 
 @dataclass(frozen=True)
@@ -186,6 +256,7 @@ class ScenarioControl:
     rmse_window: tuple[float, float]
     trajectory_scale: float
     modifier: str | None = None  # None: the controller config's [modifier] mode
+    stack: str | None = None  # None: the controller config's [stack] kind (rt_controller/stacks.py)
 
 
 def load_scenario_control(name: str, overrides: dict | None = None) -> ScenarioControl:
@@ -204,4 +275,5 @@ def load_scenario_control(name: str, overrides: dict | None = None) -> ScenarioC
         tuple(c["rmse_window_s"]),
         c["trajectory_scale"],
         c["modifier"],
+        c["stack"],
     )

@@ -22,7 +22,8 @@ from .adapter import StateAdapter
 from .delay_compensation import LoopDelay, PredictionConfig
 from .models.base import CraneModel
 from .outcomes import Fault
-from .stack import AntiSwayStack, Measurement, StackOutput
+from .stack import Measurement, StackOutput
+from .stacks import Stack, create_stack
 
 log = logging.getLogger("crane-controller")
 
@@ -43,7 +44,8 @@ class ControlUpdate:
 
 
 class AntiSwayController:
-    """The 7-DOF paper's stack behind one real-time method, for one crane model and config."""
+    """An anti-sway stack ([stack] kind: rt_controller/stacks.py) behind one real-time method, for one
+    crane model and config."""
 
     def __init__(
         self, model: CraneModel, cfg: dict, modifier: str | None = None, trajectory_scale: float | None = None
@@ -52,14 +54,14 @@ class AntiSwayController:
         self.model, self.cfg = model, cfg
         self.modifier, self.trajectory_scale = modifier, trajectory_scale
         self.adapter = StateAdapter(model)
-        self.stack = AntiSwayStack(model, cfg, modifier, trajectory_scale)
+        self.stack: Stack = create_stack(model, cfg, modifier, trajectory_scale)
         self.lim_lo, self.lim_hi = -model.saturation, model.saturation
         self.last_efforts: np.ndarray | None = None
         self.nonfinite = 0  # non-finite results suppressed (in all)
         self.clamped = 0  # commands clamped to the limits
         self._nonfinite_run = 0
         self._t_prev: float | None = None
-        self._spare: AntiSwayStack | None = None
+        self._spare: Stack | None = None
         self.prediction = PredictionConfig.from_config(cfg["prediction"])
         self.delay = LoopDelay(self.prediction)
         self.paced = False
@@ -86,7 +88,7 @@ class AntiSwayController:
         are not paid in the loop; the real stack steps once and is restarted at its first state.
         ``between()`` runs after each step (the manager drains the socket: 200 steps took 1.2 s in a
         container, and the READY states meanwhile overflowed its receive buffer, 55 lost)."""
-        self._spare = AntiSwayStack(self.model, self.cfg, self.modifier, self.trajectory_scale)
+        self._spare = create_stack(self.model, self.cfg, self.modifier, self.trajectory_scale)
         for k in range(steps):
             self._spare.step(Measurement(m.t + k * period, *list(vars(m).values())[1:]), period, self._warm_delay())
             if between is not None:

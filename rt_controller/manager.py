@@ -38,7 +38,7 @@ from pathlib import Path
 import protocol as proto
 from protocol import CommandFlag
 
-from .config import load_controller_config
+from .config import load_controller_config, with_stack
 from .controller import AntiSwayController
 from .link import LinkConfig, PlantLink
 from .models import create_model
@@ -62,6 +62,7 @@ class RunOptions:
     rate_hz: float = 100.0
     scenario: str = "s1-nominal"
     modifier: str | None = None
+    stack: str | None = None  # the scenario's [controller] stack; None: the config's [stack] kind
     duration_s: float = 100.0
     key: bytes | None = None
     command_timeout_s: float | None = None  # default 3 control periods, NRT 1 s
@@ -114,7 +115,7 @@ class ControllerManager:
 
     def __init__(self, opt: RunOptions, model: CraneModel | None = None) -> None:
         self.opt = opt
-        self.cfg = load_controller_config(opt.controller_config, model=opt.model)
+        self.cfg = with_stack(load_controller_config(opt.controller_config, model=opt.model), opt.stack)
         self.loop_cfg = self.cfg["loop"]
         self.model = model or create_model(opt.model, dynamics="compiled")
         self.controller = AntiSwayController(self.model, self.cfg, opt.modifier, opt.trajectory_scale)

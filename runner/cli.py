@@ -34,7 +34,7 @@ from plant_server.backend import engines
 from plant_server.core import load_server_config
 from plant_server.scenario import load_plant_scenario, setup_from
 from protocol.limits import MAX_RATE_HZ, copies_problem
-from rt_controller.config import load_controller_config, load_scenario_control
+from rt_controller.config import load_controller_config, load_scenario_control, with_stack
 from rt_controller.record import RunResult
 
 from .plots import plots
@@ -127,7 +127,7 @@ def check_inputs(a: argparse.Namespace) -> dict:
     sc = load_scenario_control(a.scenario)  # the controller's reading
     plant_sc = load_plant_scenario(a.scenario)  # the plant's reading
     setup_from(plant_sc.plant)  # and its ship file
-    ctrl = load_controller_config(a.controller_config, model=a.model)
+    ctrl = with_stack(load_controller_config(a.controller_config, model=a.model), sc.stack)
     load_server_config()
     duration = a.duration or sc.duration_s
     if duration * a.rate > 1e9:

@@ -34,7 +34,7 @@ from typing import Any
 import protocol as proto
 from plant_server.core import PlantCore
 from plant_server.scenario import load_plant_scenario
-from rt_controller.config import load_controller_config, load_scenario_control
+from rt_controller.config import load_controller_config, load_scenario_control, with_stack
 from rt_controller.controller import AntiSwayController
 from rt_controller.models import create_model
 from rt_controller.models.base import CraneModel
@@ -137,6 +137,7 @@ def _run(spec: RunSpec, model: CraneModel | None, progress: Callable[[float, flo
     sc = load_scenario_control(spec.scenario, spec.scenario_overrides)
     plant_sc = load_plant_scenario(spec.scenario, spec.scenario_overrides)
     cfg = load_controller_config(spec.controller_config, spec.controller_overrides, model=spec.model)
+    cfg = with_stack(cfg, sc.stack)
     model = model or create_model(spec.model, spec.crane_file, dynamics="compiled")
     duration = spec.duration_s if spec.duration_s is not None else sc.duration_s
     period = 1.0 / spec.rate_hz

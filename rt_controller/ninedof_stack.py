@@ -1,0 +1,202 @@
+"""The 9-DOF paper's anti-sway stack (its Fig. 3, 001_5b125b843d9ad4a2.txt), one control step at a time:
+
+    operator rate (33)-(35) -> trajectory integrator (55) -> tip mapping (1)-(5)
+      -> optimizer pass 1, limits q_max/min,1 (6)-(10): its error feeds the integrator back
+      -> deck-frame (11)-(17) + world-frame (18)-(29) compensation, switched smoothly (30)-(32)
+      -> optimizer pass 2, the true limits q_max/min,2 (6)-(10) + winch setpoint (7-DOF eq. (8))
+      -> reference filter -> sliding mode controller (rt_controller/setpoint_tracking.py)
+
+Each stage is its own module (their docstrings give the readings of the garbled equations); this
+module only chains them. Readings of the chain, written once here:
+- The payload target is x_i,payload + x_d (deck frame), x_d the integrator's output from 0. The tip
+  target is x_i,tip + (x_d, y_d) horizontally and, vertically, the tip mapping's share of the
+  payload's vertical step (the rest goes to the cable length l8,d): eqs. (30)-(32)'s "x_d" is
+  this tip target.
+- Pass 1 tracks the uncompensated tip target within the strokes less ``pass1_margin_m``; pass 2
+  the compensated one within the strokes less ``pass2_margin_m`` (the paper: the true limits;
+  our plant has hard end stops there, so a small margin).
+- x_tip in the world-frame terms (25), (26), (29) is pass 1's achieved tip (smooth; the measured
+  tip carries the control loop's ripple).
+- z_DF (17) is a factor on the cable length (deck_frame_compensation.py): l8,dm = l8,d z_DF.
+- The paper's "optional digital filter" (trajectory smoother) is off: the reference filter after
+  pass 2 smooths the setpoints the SMC differentiates.
+- ``mode``: "selftune" adapts ξ and Υ (13)-(16); "static" holds them at their initial values;
+  "off" applies no compensation (x_dm = the tip target; the paper's "no anti-sway" reference).
+The Smith predictor (7-DOF stack) is shared through SetpointTracker. Pure and clock-free; real-time
+safe after the first step (3×3 and small solves, the compiled tip).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .deck_frame_compensation import DeckFrameCompensation, DeckFrameConfig
+from .frame_switch import Frame, FrameSwitch, FrameSwitchConfig
+from .jib_extension_optimizer import JibExtensionConfig, JibExtensionOptimizer
+from .models.base import CraneModel
+from .operator_rate import AutomatedRate, RateLimiter, RateLimits, RecordedRate
+from .setpoint_tracking import SetpointTracker
+from .stack import Measurement, StackOutput
+from .tip_mapping import TipMapping, TipMappingConfig
+from .trajectory_integrator import TrajectoryIntegrator
+from .world_frame import world_frame_terms
+
+MODES = ("off", "static", "selftune")
+
+
+def rate_source(cfg: dict):
+    """The [ninedof] table's rate source: ``rate(t)`` of the run time t (s), or None for a live console."""
+    src = cfg["source"]
+    if src == "automated":
+        return AutomatedRate()
+    if src == "recorded":
+        return RecordedRate(cfg["recorded_csv"])
+    return None
+
+
+class NineDofStack:
+    """The 9-DOF paper's stack on a crane model with [θ0, d1, d2, d3] arm setpoints, a winch and a
+    rope pendulum (kbc9). ``step`` is the one method a loop calls, as AntiSwayStack's."""
+
+    def __init__(self, model: CraneModel, cfg: dict, modifier: str | None = None, scale: float | None = None) -> None:
+        """``modifier``: "off", "static" or "selftune" (None: [ninedof] mode); ``scale`` multiplies the
+        operator's rates (a scenario's trajectory_scale; None: 1)."""
+        self.model, self.cfg = model, cfg
+        n = cfg["ninedof"]
+        self.n = n
+        self._mode = modifier or n["mode"]
+        if self._mode not in MODES:
+            raise ValueError(f"9-DOF stack: mode must be one of {MODES}, got {self._mode!r}")
+        self.scale = 1.0 if scale is None else float(scale)
+        self.source = rate_source(n)
+        self.limits = RateLimits(tuple(n["max_rate_m_s"]), tuple(n["max_accel_m_s2"]), n["deadman_s"])
+        self.opt_cfg = JibExtensionConfig(n["epsilon_2"], n["epsilon_3"], n["n_i"])
+        self.tip_cfg = TipMappingConfig(n["k1"], n["k2"], n["z_r_nominal"], n["l8_min_m"])
+        lo, hi = n["xi_bounds"]
+        self.deck_cfg = DeckFrameConfig(n["rho_per_s"], n["gamma_per_s"], (lo, hi), n["upsilon_limit_m"])
+        self.switch_cfg = FrameSwitchConfig(n["ramp_s"], n["z_thresh_m"], n["automatic_switch"])
+        self.base = tuple(n["base_offset_m"])
+        s = model.strokes
+        true_lo = np.array([-np.inf, s["d1"][0], s["d2"][0], s["d3"][0]])
+        true_hi = np.array([np.inf, s["d1"][1], s["d2"][1], s["d3"][1]])
+        m1, m2 = n["pass1_margin_m"], n["pass2_margin_m"]
+        self.lo1, self.hi1 = true_lo + m1, true_hi - m1
+        self.lo2, self.hi2 = true_lo + m2, true_hi - m2
+        self.optimizer = JibExtensionOptimizer(model, self.opt_cfg)
+        self.tracker = SetpointTracker(model, cfg)
+        self.smc = self.tracker.smc
+        self.r_w = model.winch_radius
+        self.started = False
+        self.resuming = False
+        self.events: list = []
+        self.live_rate = np.zeros(3)  # a live console's latest rate (m/s) and its age (s): set by the loop
+        self.live_age_s = math.inf
+        self.t0: float | None = None
+
+    @property
+    def mode(self) -> str:
+        return self._mode
+
+    @property
+    def ref(self):
+        return self.tracker.ref
+
+    def reset(self, m: Measurement) -> None:
+        """Start at the measured configuration: x_d = 0, the payload and tip where they are, deck frame."""
+        model = self.model
+        q = np.asarray(m.q, dtype=float)
+        self.t0 = m.t
+        tip, payload, l8 = model.feedback(q, m.roll, m.pitch)
+        self.tip0, self.payload0 = np.array(tip, dtype=float), np.array(payload, dtype=float)
+        self.limiter = RateLimiter(self.limits)
+        self.integrator = TrajectoryIntegrator((0.0, 0.0, 0.0), self.n["epsilon_1"])
+        self.tip_map = TipMapping(self.tip_cfg, 0.5 * sum(model.strokes["d1"]), float(np.diff(model.strokes["d1"])[0]))
+        self.deck = DeckFrameCompensation(self.deck_cfg, tuple(self.n["xi_initial"]))
+        self.switch = FrameSwitch(self.switch_cfg, Frame.DECK)
+        self.xd_prev = np.zeros(3)
+        self.tip_z_d = float(tip[2])
+        self.l8_d = float(l8)
+        x = np.clip(q[model.arm], self.lo2, self.hi2)
+        self.x1, self.x2 = x.copy(), x.copy()
+        self.err1 = 0.0
+        q_d0 = q.copy()
+        q_d0[model.sway] = model.sway_rest
+        self.tracker.start(q_d0)
+        self.started = True
+
+    def resume(self, m: Measurement) -> None:
+        """After a safe hold: the trajectory keeps its state, the setpoints restart where the crane is."""
+        model = self.model
+        q = np.asarray(m.q, dtype=float)
+        x = np.clip(q[model.arm], self.lo2, self.hi2)
+        self.x1, self.x2 = x.copy(), x.copy()
+        q_d0 = q.copy()
+        q_d0[model.sway] = model.sway_rest
+        self.tracker.start(q_d0)
+        self.started = True
+
+    def step(self, m: Measurement, dt: float, delay_periods: int = 0, period_s: float | None = None) -> StackOutput:
+        """One control step of length ``dt`` (s) on measurement ``m``: the efforts to command."""
+        if not self.started:
+            if self.t0 is not None and self.resuming:
+                self.resume(m)
+            else:
+                self.reset(m)
+        model = self.model
+        q = np.asarray(m.q, dtype=float)
+        t_run = m.t - (self.t0 or 0.0)
+        # operator rate (33)-(35), limited; the dead-man rule for a live console
+        if self.source is not None:
+            raw, age = self.source.rate(t_run) * self.scale, 0.0
+        else:
+            raw, age = self.live_rate * self.scale, self.live_age_s
+        rate = self.limiter.step(raw, dt, age)
+        # (55): x_d, held back while pass 1's last error is at least ε1
+        xd = self.integrator.step(rate, dt, self.err1)
+        dz = float(xd[2] - self.xd_prev[2])
+        self.xd_prev = xd
+        # (1)-(5): the payload's vertical step split between tip and cable
+        ts = self.tip_map.step(dz / dt, dt, float(self.x2[1]), self.l8_d)
+        self.tip_z_d += ts.dz_tip
+        self.l8_d += ts.dl8
+        target = np.array([self.tip0[0] + xd[0], self.tip0[1] + xd[1], self.tip_z_d])
+        # pass 1 (6)-(10) within q_max/min,1: its error limits the trajectory's growth
+        r1 = self.optimizer.solve(self.x1, target, self.lo1, self.hi1, m.roll, m.pitch)
+        self.x1, self.err1 = r1.x, r1.error_m
+        # compensation (11)-(32)
+        _, payload, l8 = model.feedback(q, m.roll, m.pitch)
+        payload_desired = self.payload0 + xd
+        if self._mode == "off":
+            x_dm, l8_dm, strength = target, self.l8_d, 0.0
+        else:
+            err = payload[:2] - payload_desired[:2]
+            rope = l8 + model.payload_below_hook
+            df = self.deck.step(dt, m.roll, m.pitch, rope, err, tune=self._mode == "selftune")
+            wf = world_frame_terms(m.imu_pos, (m.roll, m.pitch, m.yaw), self.base, r1.tip)
+            wf_part = self.switch.step(dt, wf, float(payload_desired[2]))
+            x_dm = target + np.array([df.x_df, df.y_df, 0.0]) + wf_part
+            l8_dm, strength = self.l8_d * df.cable_factor, self.switch.strength
+        # pass 2 (6)-(10) within q_max/min,2, and the winch angle for l8,dm (7-DOF eq. (8))
+        r2 = self.optimizer.solve(self.x2, x_dm, self.lo2, self.hi2, m.roll, m.pitch)
+        self.x2 = r2.x
+        _, _, l_c = model.tip_jacobian(r2.x, m.roll, m.pitch)
+        raw_q = np.empty(model.n_dof)
+        raw_q[model.arm] = r2.x
+        raw_q[model.winch] = (l8_dm + float(l_c)) / self.r_w
+        raw_q[model.sway] = model.plumb_sway(r2.x, m.roll, m.pitch)
+        efforts, ref = self.tracker.step(m, q, raw_q, dt, delay_periods, period_s)
+        xi = np.array([self.deck.xi[0], self.deck.xi[1], self.deck.upsilon[0], self.deck.upsilon[1]])
+        return StackOutput(
+            efforts,
+            ref[0],
+            np.concatenate([target, [self.l8_d]]),
+            np.concatenate([x_dm, [l8_dm]]),
+            xi,
+            payload_desired,
+            payload,
+            r2.error_m,
+            l8,
+            world_strength=strength,
+        )

@@ -1,0 +1,115 @@
+"""The 9-DOF paper's stack chained (rt_controller/ninedof_stack.py, issue 18; 001_5b125b843d9ad4a2.txt):
+its config section and registry entry, and the chain on a kinematic crane (each step's measured q is
+the last step's setpoints, the paper's section 4 "kinematic control"): the payload follows the
+integrated operator rate, and world frame holds the payload still in the world on a heaving ship
+while deck frame carries it with the deck."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from kbc_config import ConfigError
+from rt_controller.config import load_controller_config, with_stack
+from rt_controller.frame_switch import Frame
+from rt_controller.models import create_model
+from rt_controller.ninedof_stack import NineDofStack
+from rt_controller.stack import AntiSwayStack, Measurement
+from rt_controller.stacks import STACKS, create_stack
+
+pytestmark = pytest.mark.unit
+
+DT = 0.01
+
+
+@pytest.fixture(scope="module")
+def kbc9():
+    return create_model("kbc9", None, dynamics="compiled")
+
+
+@pytest.fixture(scope="module")
+def cfg9():
+    return with_stack(load_controller_config(None, model="kbc9"), "9dof")
+
+
+def _kinematic_run(model, cfg, seconds, heave=lambda t: 0.0, mode="off", frame=None, automatic=True, rate=None):
+    """Step the stack with q = the last setpoints (q_d of the reference filter's output), sway joints
+    hanging plumb; yields (t, stack output, payload in the world's z, the stack)."""
+    n = dict(cfg["ninedof"], automatic_switch=automatic)
+    stack = NineDofStack(model, {**cfg, "ninedof": n}, mode)
+    if rate is not None:
+        stack.source = type("Const", (), {"rate": staticmethod(rate)})()
+    q = model.initial_q()
+    out = []
+    for k in range(int(round(seconds / DT))):
+        t = k * DT
+        m = Measurement(
+            t, q, np.zeros(model.n_dof), model.holding_efforts(q), 0.0, 0.0, 0.0, 0.0, imu_pos=(0.0, 0.0, heave(t))
+        )
+        if frame is not None and k == 1:
+            stack.switch.request(frame)
+        o = stack.step(m, DT)
+        q = np.array(o.q_d, dtype=float)
+        q[model.sway] = model.plumb_sway(q[model.arm])
+        payload = model.feedback(q)[1]
+        out.append((t, o, payload[2] + heave(t), payload))
+    return out, stack
+
+
+def test_the_registry_and_the_config_section(kbc9, cfg9, tmp_path):
+    """[stack] kind picks the class; "9dof" without a [ninedof] table, or with a bad value, names the
+    file, the section and the key."""
+    assert STACKS == {"7dof": AntiSwayStack, "9dof": NineDofStack}
+    base = load_controller_config(None, model="kbc9")
+    assert isinstance(create_stack(kbc9, base), AntiSwayStack)
+    assert isinstance(create_stack(kbc9, cfg9), NineDofStack) and create_stack(kbc9, cfg9).mode == "selftune"
+    text = base["_path"] and open(base["_path"]).read()
+    cut = text[: text.index("[ninedof]")]
+    bad = tmp_path / "no-ninedof.toml"
+    bad.write_text(cut)
+    with pytest.raises(ConfigError, match=r"no-ninedof\.toml.*ninedof.*missing section"):
+        with_stack(load_controller_config(bad, model="kbc9"), "9dof")
+    eps = tmp_path / "eps.toml"
+    eps.write_text(text.replace("epsilon_3 = 0.001 ", "epsilon_3 = 0.5   "))
+    with pytest.raises(ConfigError, match=r"eps\.toml.*ninedof.*epsilon_3.*< epsilon_2"):
+        with_stack(load_controller_config(eps, model="kbc9"), "9dof")
+
+
+def test_the_payload_follows_the_integrated_rate_on_a_kinematic_crane(kbc9, cfg9):
+    """The automated rates (33)-(35) for 30 s, no compensation, level deck: the payload (hanging plumb
+    below the setpoints' tip) stays within 5 cm of x_i,payload + x_d once the reference filter has
+    caught up, and the tip mapping gives the cable its share of the vertical motion."""
+    out, stack = _kinematic_run(kbc9, cfg9, 30.0)
+    errs = [np.linalg.norm(p - o.payload_desired) for t, o, _, p in out if t > 1.0]
+    assert max(errs) < 0.05, max(errs)
+    rise = out[-1][1].payload_desired - out[0][1].payload_desired
+    assert np.allclose(rise, [2.0, 2.0, 1.0], atol=0.01)  # (33)-(35) from 5 to 25 s
+    l8 = [o.l8 for _, o, _, _ in out]
+    assert l8[-1] < l8[0] - 0.2  # hauled in: the cable took part of the 1 m rise
+    assert stack.integrator.held is False
+
+
+def test_pass_one_holds_the_trajectory_at_the_range(kbc9, cfg9):
+    """A steady outward push beyond the crane's reach: pass 1's error reaches ε1 and the integrator
+    holds x_d (eq. (55)) instead of letting it run away; pass 2 stays within the strokes."""
+    out, stack = _kinematic_run(kbc9, cfg9, 40.0, rate=lambda t: np.array([0.5, 0.0, 0.0]))
+    xs = [o.payload_desired[0] for _, o, _, _ in out]
+    assert xs[-1] - xs[0] < 0.5 * 40.0 * 0.5  # far less than the 20 m asked for
+    assert abs(xs[-1] - xs[-500]) < 0.05  # held for the last 5 s
+    lo, hi = stack.lo2, stack.hi2
+    assert np.all(stack.x2 >= lo - 1e-12) and np.all(stack.x2 <= hi + 1e-12)
+
+
+def test_world_frame_holds_the_payload_still_on_a_heaving_ship(kbc9, cfg9):
+    """Pure heave of 0.3 m at 0.1 Hz, no operator rate: in world frame (requested, 5 s ramp) the
+    payload's world height varies far less than the heave; in deck frame it heaves with the ship."""
+    heave = lambda t: 0.3 * math.sin(2 * math.pi * 0.1 * t)
+    still = lambda t: np.zeros(3)
+    world, st = _kinematic_run(kbc9, cfg9, 30.0, heave, mode="static", frame=Frame.WORLD, automatic=False, rate=still)
+    deck, _ = _kinematic_run(kbc9, cfg9, 30.0, heave, mode="static", frame=None, automatic=False, rate=still)
+    span = lambda rows: np.ptp([zw for t, _, zw, _ in rows if t > 10.0])
+    assert st.switch.strength == 1.0 and world[-1][1].world_strength == 1.0
+    assert span(deck) > 0.5  # 2 x 0.3 m
+    assert span(world) < 0.1 * span(deck), (span(world), span(deck))
