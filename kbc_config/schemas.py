@@ -68,6 +68,8 @@ SCENARIO: dict[str, Any] = {
         "ship_seed": "int",
         "mass_scale": "float",
         "time_constant_scale": "float",
+        # ours: scale of the actuators' saturation (ACCEPT's limits follow): the 9-DOF paper's kinematic actuators
+        "saturation_scale": Optional("float", 1.0),
         "pulse_force_deck": ("vec", 3),
         "pulse_start_s": "float",
         "pulse_duration_s": "float",

@@ -34,10 +34,11 @@ from .wind import WindField
 @dataclass(frozen=True)
 class Perturbation:
     """Plant-only parameter changes (7-DOF paper Table 5): scale of every body's mass and inertia,
-    and of the actuator time constants."""
+    and of the actuator time constants; ours: of the actuators' saturation (ACCEPT's limits follow)."""
 
     mass_scale: float = 1.0
     time_constant_scale: float = 1.0
+    saturation_scale: float = 1.0
 
 
 @dataclass(frozen=True)

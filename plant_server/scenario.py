@@ -21,6 +21,7 @@ DEFAULT_PLANT = {
     "ship_seed": 0,
     "mass_scale": 1.0,
     "time_constant_scale": 1.0,
+    "saturation_scale": 1.0,
     "pulse_force_deck": (0.0, 0.0, 0.0),
     "pulse_start_s": math.inf,
     "pulse_duration_s": 0.0,
@@ -45,7 +46,7 @@ def load_plant_scenario(name: str, overrides: dict | None = None) -> PlantScenar
     path = scenario_path(name)
     tbl = load(path, SCENARIO, overrides)
     pl = tbl["plant"]
-    for key in ("mass_scale", "time_constant_scale"):
+    for key in ("mass_scale", "time_constant_scale", "saturation_scale"):
         if not pl[key] > 0:
             raise fail(path, "plant", key, f"must be > 0, got {pl[key]}")
     if pl["pulse_duration_s"] < 0:
@@ -69,7 +70,7 @@ def setup_from(plant: dict, ship_overrides: dict | None = None, where: str = "[p
     wind = plant.get("wind")
     return PlantSetup(
         ship,
-        Perturbation(plant["mass_scale"], plant["time_constant_scale"]),
+        Perturbation(plant["mass_scale"], plant["time_constant_scale"], plant.get("saturation_scale", 1.0)),
         PayloadPulse(tuple(plant["pulse_force_deck"]), plant["pulse_start_s"], plant["pulse_duration_s"]),
         WindField(WindSpec.from_table(wind)) if wind is not None and wind["enabled"] else None,
         plant.get("payload_mass_kg"),

@@ -309,7 +309,9 @@ def _unpack_map(body: bytes, what: str) -> dict:
 
 
 # ------------------------------------------------------------------ datagrams
-def _encode_datagram(mtype: int, session_id: int, seq: int, send_time_ns: int, body: dict, key: bytes | None) -> bytes:
+def _encode_datagram(
+    mtype: int, session_id: int, seq: int, send_time_ns: int, body: dict, key: bytes | None, domain: bytes = _DOMAIN_UDP
+) -> bytes:
     if not (0 < session_id <= _U64_MAX and 0 < seq <= _U64_MAX and 0 <= send_time_ns <= _I64_MAX):
         raise ProtocolError(Reason.OUT_OF_RANGE, f"header session_id={session_id} seq={seq} t={send_time_ns}")
     try:
@@ -322,7 +324,7 @@ def _encode_datagram(mtype: int, session_id: int, seq: int, send_time_ns: int, b
         + payload
     )
     if key:
-        data += _tag(key, _DOMAIN_UDP, data)
+        data += _tag(key, domain, data)
     if len(data) > limits.MAX_DATAGRAM_BYTES:
         raise ProtocolError(Reason.OVERSIZED, f"{len(data)} bytes > {limits.MAX_DATAGRAM_BYTES}")
     return data
@@ -360,10 +362,10 @@ def _encode_command(m: Command, key: bytes | None) -> bytes:
     return _encode_datagram(TYPE_COMMAND, m.session_id, m.seq, m.send_time_ns, body, key)
 
 
-def peek_header(data: bytes) -> tuple[int, int, int, int, int]:
-    """(type, flags, session_id, seq, send_time_ns) of a datagram, checking only the header.
-
-    Lets a receiver count another session's traffic without parsing its body.
+def peek_header(data: bytes, types: tuple[int, ...] = (TYPE_STATE, TYPE_COMMAND)) -> tuple[int, int, int, int, int]:
+    """(type, flags, session_id, seq, send_time_ns) of a datagram, checking only the header; a type
+    not in ``types`` (the data channel's, or the operator channel's: protocol/operator.py) is
+    ``unknown_type``. Lets a receiver count another session's traffic without parsing its body.
     """
     n = len(data)
     if n < HEADER_BYTES:
@@ -377,7 +379,7 @@ def peek_header(data: bytes) -> tuple[int, int, int, int, int]:
         raise ProtocolError(
             Reason.UNSUPPORTED_VERSION, f"datagram version {version}, we speak {limits.PROTOCOL_VERSION}"
         )
-    if mtype not in (TYPE_STATE, TYPE_COMMAND):
+    if mtype not in types:
         raise ProtocolError(Reason.UNKNOWN_TYPE, f"datagram type {mtype}")
     if flags & ~_KNOWN_HEADER_FLAGS:
         raise ProtocolError(Reason.OUT_OF_RANGE, f"header flags 0x{flags:04x}")

@@ -84,6 +84,12 @@ def parser() -> argparse.ArgumentParser:
         help="after a plant safe hold START again; after losing the plant re-handshake for up to S s",
     )
     ap.add_argument("--copies", type=int, help="send each COMMAND this many times (default: [loop] command_copies)")
+    ap.add_argument(
+        "--operator",
+        type=parse_hostport,
+        metavar="HOST:PORT",
+        help="serve the operator channel here (SPEC.md 11: crane-operator drives the 9-DOF stack; same key)",
+    )
     ap.add_argument("--config", type=Path, help="controller configuration (default: configs/controller.toml)")
     ap.add_argument(
         "--config-dir",
@@ -135,6 +141,7 @@ def options(a: argparse.Namespace, hooks: list[TickHook] | None = None) -> RunOp
         recover_s=a.recover,
         rmse_window=sc.rmse_window,
         copies=a.copies,
+        operator=a.operator,
         hooks=list(hooks or []),
     )
 

@@ -66,6 +66,14 @@ class AntiSwayController:
         self.delay = LoopDelay(self.prediction)
         self.paced = False
 
+    def set_operator(self, msg, age_s: float) -> None:
+        """A live console's latest OPERATOR (protocol.operator.OperatorInput, or None before the first)
+        and its age (s), for the stack (the 9-DOF stack drives its payload with it). Real-time safe."""
+        if msg is None:
+            self.stack.operator_input((0.0, 0.0, 0.0), age_s, False, 0, 0, 0.0)
+        else:
+            self.stack.operator_input(msg.rate, age_s, msg.enable, msg.press, msg.frame, msg.tip_override)
+
     def set_paced(self, paced: bool) -> None:
         """Whether the plant runs on its own clock (SRT, HRT: the loop delay is measured and
         compensated, rt_controller/delay_compensation.py) or waits for each command (NRT)."""

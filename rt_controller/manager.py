@@ -40,9 +40,11 @@ from protocol import CommandFlag
 
 from .config import load_controller_config, with_stack
 from .controller import AntiSwayController
+from .frame_sections import sections_for
 from .link import LinkConfig, PlantLink
 from .models import create_model
 from .models.base import CraneModel
+from .operator_link import OperatorLink
 from .outcomes import Fault, LoopOutcome, MissCause
 from .phase_lock import PhaseOffset, arrival_anchor_ns
 from .priming import PrimeGuard
@@ -78,6 +80,7 @@ class RunOptions:
     progress: bool = True
     trajectory_scale: float | None = None
     copies: int | None = None  # COMMAND copies (None: [loop] command_copies)
+    operator: tuple[str, int] | None = None  # bind the operator channel here (SPEC.md 11; None: off)
     hooks: list[TickHook] = field(default_factory=list)
 
 
@@ -139,7 +142,11 @@ class ControllerManager:
             )
         )
         self.command_timeout_s = timeout
-        self.record = RunRecord(self.model, opt.out, opt.rmse_window, self.cfg["diagnostics"], self.period)
+        sections = sections_for(self.cfg, self.model.winch_radius, opt.rmse_window)
+        self.record = RunRecord(self.model, opt.out, opt.rmse_window, self.cfg["diagnostics"], self.period, sections)
+        # the operator channel (SPEC.md 11): a console's rate for the 9-DOF stack, STATUS every 5th tick
+        self.operator = OperatorLink(*opt.operator, opt.key) if opt.operator is not None else None
+        self._status_every = max(1, round(0.05 / self.period))  # ~20 Hz
         self.stats = self.record.stats
         self.tick_cpu_us = 0.0  # the last tick's compute, CPU time (us): tells our slowness from the machine's
         # the state stream counts as lost after as long as the plant waits for commands (>= 3 periods)
@@ -240,6 +247,8 @@ class ControllerManager:
         finally:
             gc.enable()
             await self.link.shutdown()
+            if self.operator is not None:
+                self.operator.close()
             self.record.close()
         return self.result(time.monotonic() - t_start)
 
@@ -375,6 +384,8 @@ class ControllerManager:
         t0, c0 = time.monotonic_ns(), time.thread_time_ns()
         if self.t_sim0 is None:
             self.t_sim0 = st.t
+        if self.operator is not None:
+            self.controller.set_operator(self.operator.poll(), self.operator.age_s())
         upd = self.controller.update(st, self.period)
         if upd.fault is not None:
             self.fault = upd.fault
@@ -389,6 +400,10 @@ class ControllerManager:
         if deadline_ns is not None and t1 > deadline_ns + int(self.period * 1e9):
             flags |= CommandFlag.DEADLINE_MISSED
         self.link.send_command(upd.efforts, st, int(flags))
+        if self.operator is not None and upd.out is not None and self.stats.ticks % self._status_every == 0:
+            frame, deadman = self.controller.stack.operator_state()
+            out = upd.out
+            self.operator.send_status(st.t, st.payload_deck, out.payload_desired, frame, out.world_strength, deadman)
         self.sessions[-1]["commands"] += 1
         self.last_cmd_wall = time.monotonic()
         compute_us = (t1 - t0) / 1e3
@@ -616,6 +631,8 @@ class ControllerManager:
             "model": self.model.name,
             "envelope": self.record.envelope.summary(),
             "supervisor": self.record.supervisor_summary(),
+            **({"operator": self.operator.summary()} if self.operator is not None else {}),
+            **self.record.sections_summary(),
         }
         o = self.opt
         return RunResult(

@@ -91,13 +91,33 @@ class NineDofStack:
         self.started = False
         self.resuming = False
         self.events: list = []
-        self.live_rate = np.zeros(3)  # a live console's latest rate (m/s) and its age (s): set by the loop
+        self.live_rate = np.zeros(3)  # a live console's latest rate (m/s) and its age (s): operator_input
         self.live_age_s = math.inf
+        self.live_tip = 0.0  # z_O (m/s)
+        self._press = 0  # the console's frame-button presses seen
+        self._frame_asked: Frame | None = None  # a press not yet applied (before the first step)
         self.t0: float | None = None
 
     @property
     def mode(self) -> str:
         return self._mode
+
+    def operator_input(self, rate, age_s: float, enable: bool, press: int, frame: int, tip_override: float) -> None:
+        """The live console's latest input (SPEC.md 11), handed over by the loop before ``step``:
+        ``rate`` (3, m/s, deck frame), its age (s; the dead-man rule), the dead-man switch, the
+        frame-button press count and the frame of the last press (1 deck, 2 world), z_O (m/s)."""
+        self.live_rate = np.asarray(rate, dtype=float) if enable else np.zeros(3)
+        self.live_age_s = float(age_s)
+        self.live_tip = float(tip_override) if enable else 0.0
+        if press != self._press and frame in (1, 2):
+            self._press = press
+            self._frame_asked = Frame.DECK if frame == 1 else Frame.WORLD
+
+    def operator_state(self) -> tuple[int, bool]:
+        """(the frame asked for: 1 deck, 2 world; the dead-man rule applying now), for the console."""
+        if not self.started:
+            return 1, False
+        return (2 if self.switch.frame is Frame.WORLD else 1), self.limiter.deadman
 
     @property
     def ref(self):
@@ -153,12 +173,16 @@ class NineDofStack:
         else:
             raw, age = self.live_rate * self.scale, self.live_age_s
         rate = self.limiter.step(raw, dt, age)
+        if self._frame_asked is not None:  # the operator's button (section 3.2.3, manual control)
+            self.switch.request(self._frame_asked)
+            self._frame_asked = None
         # (55): x_d, held back while pass 1's last error is at least ε1
         xd = self.integrator.step(rate, dt, self.err1)
         dz = float(xd[2] - self.xd_prev[2])
         self.xd_prev = xd
         # (1)-(5): the payload's vertical step split between tip and cable
-        ts = self.tip_map.step(dz / dt, dt, float(self.x2[1]), self.l8_d)
+        tip_o = self.live_tip if self.source is None and not self.limiter.deadman else 0.0
+        ts = self.tip_map.step(dz / dt, dt, float(self.x2[1]), self.l8_d, tip_o)
         self.tip_z_d += ts.dz_tip
         self.l8_d += ts.dl8
         target = np.array([self.tip0[0] + xd[0], self.tip0[1] + xd[1], self.tip_z_d])

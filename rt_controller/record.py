@@ -24,6 +24,7 @@ import numpy as np
 import protocol as proto
 
 from .envelope import Envelope
+from .frame_sections import FrameSections
 from .models.base import CraneModel
 from .stack import StackOutput
 from .ticklog import TickLog
@@ -42,7 +43,7 @@ def tick_header(model: CraneModel) -> list[str]:
         + [f"q_{n}" for n in model.dof_names]
         + [f"qdes_{n}" for n in model.dof_names]
         + [f"u_{n}" for n in model.actuator_names]
-        + ["xi_x", "xi_y", "xi_z", "xi_l", "sup_level", "sup_authority"]
+        + ["xi_x", "xi_y", "xi_z", "xi_l", "sup_level", "sup_authority", "s_wf"]
         + list(TIMING_COLUMNS)
         + ["flags"]
     )
@@ -107,7 +108,9 @@ class RunRecord:
         rmse_window: tuple[float, float],
         diagnostics: dict | None = None,
         period_s: float = 0.01,
+        sections: FrameSections | None = None,
     ) -> None:
+        """``sections``: the 9-DOF stack's Table 2 accounting (rt_controller/frame_sections.py), or None."""
         self.model = model
         self.out = out
         self.header = tick_header(model)
@@ -121,6 +124,7 @@ class RunRecord:
         self.period = period_s
         self.supervisor_events: list[dict] = []
         self.below_full_ticks = 0
+        self.sections = sections
 
     def log_tick(self, t: float, st: proto.State, out: StackOutput | None, u: np.ndarray, timing: tuple) -> None:
         """One ticks.csv row: run time ``t`` (s), the STATE, the stack's output, the command sent and
@@ -142,6 +146,7 @@ class RunRecord:
                 *out.xi,
                 out.level,
                 out.authority,
+                out.world_strength,
                 *timing,
                 st.flags,
             )
@@ -160,6 +165,8 @@ class RunRecord:
                     )
             if out.level:
                 self.below_full_ticks += 1
+            if self.sections is not None:
+                self.sections.add(t, out.world_strength, st.payload_deck, out.payload_desired, st.payload_world, st.qd)
         else:
             row = (
                 t,
@@ -172,6 +179,7 @@ class RunRecord:
                 *st.q,
                 *self._nan_dof,
                 *u,
+                math.nan,
                 math.nan,
                 math.nan,
                 math.nan,
@@ -215,6 +223,10 @@ class RunRecord:
             "events": self.supervisor_events[:200],
             "below_full_s": round(self.below_full_ticks * self.period, 4),
         }
+
+    def sections_summary(self) -> dict:
+        """{"frame_sections": ...} for a 9-DOF stack run (rt_controller/frame_sections.py), else {}."""
+        return {"frame_sections": self.sections.summary()} if self.sections is not None else {}
 
     def diagnostics_summary(self) -> dict:
         return {f"{n}_{logging.getLevelName(lv).lower()}": c for (n, lv), c in self.diag_counts.items()}

@@ -110,6 +110,12 @@ class AntiSwayStack:
     def ref(self):
         return self.tracker.ref
 
+    def operator_input(self, rate, age_s: float, enable: bool, press: int, frame: int, tip_override: float) -> None:
+        """The 7-DOF stack follows its planned trajectory: an operator's input is ignored."""
+
+    def operator_state(self) -> tuple[int, bool]:
+        return 1, False
+
     def _start_setpoints(self, q: np.ndarray) -> None:
         """Setpoints and their filter start at the measured configuration, the pendulum at rest."""
         m = self.model

@@ -36,6 +36,7 @@ from plant_server.core import PlantCore
 from plant_server.scenario import load_plant_scenario
 from rt_controller.config import load_controller_config, load_scenario_control, with_stack
 from rt_controller.controller import AntiSwayController
+from rt_controller.frame_sections import sections_for
 from rt_controller.models import create_model
 from rt_controller.models.base import CraneModel
 from rt_controller.record import RunRecord, RunResult
@@ -146,7 +147,8 @@ def _run(spec: RunSpec, model: CraneModel | None, progress: Callable[[float, flo
     ctrl = AntiSwayController(model, cfg, spec.modifier or sc.modifier, sc.trajectory_scale)
     link = _LateLink(*spec.late_commands) if spec.late_commands is not None else None
     ctrl.set_paced(link is not None)
-    record = RunRecord(model, spec.out, sc.rmse_window, period_s=period)
+    sections = sections_for(cfg, model.winch_radius, sc.rmse_window)
+    record = RunRecord(model, spec.out, sc.rmse_window, period_s=period, sections=sections)
     wire: list[bytes] = []
     core.transmit = lambda data, addr: wire.append(data)
     conn = _Conn()
@@ -235,6 +237,7 @@ def _run(spec: RunSpec, model: CraneModel | None, progress: Callable[[float, flo
         "timing_us": {"compute": record.stats.pct("compute")},
         "envelope": record.envelope.summary(),
         "supervisor": record.supervisor_summary(),
+        **record.sections_summary(),
     }
     result = RunResult(
         spec.scenario,

@@ -188,3 +188,30 @@ def test_payload_mass_and_a_locked_hook(engine):
         locked.close()
     with pytest.raises(ValueError, match="no hook"):
         _make(engine, "kbc7", lock_hook=True)
+
+
+def test_payload_world_is_the_ship_pose_of_eq_18_applied_to_payload_deck(engine, model):
+    """The STATE's two payload positions agree through the 9-DOF paper's eq. (18) (the controller's
+    rt_controller/world_frame.imu_to_deck, the transform of its world-frame compensation): world =
+    ^IMU T_D · deck, on sea state 6 with the crane 30 m aft, 1.5 m to port and 6 m up of the IMU
+    (the 7-DOF scenarios mount it at the IMU), over 3 s of ship motion with the payload swinging."""
+    from rt_controller.world_frame import imu_to_deck
+
+    mount = {"x_B": 1.5, "y_B": 30.0, "z_B": 6.0}
+    ship = load_ship_motion("sea_state_6", seed=6, overrides={"mounting": mount})
+    b = _make(engine, model, ship=ship)
+    try:
+        b.reset()
+        b.brake()
+        worst = 0.0
+        for k in range(300):
+            b.step()
+            if k % 30 == 29:
+                s = b.state()
+                T = imu_to_deck(*s.ship_pos[:3], *s.ship_pos[3:], (mount["x_B"], mount["y_B"], mount["z_B"]))
+                world = T[:3, :3] @ s.payload_deck + T[:3, 3]
+                worst = max(worst, float(np.linalg.norm(world - s.payload_world)))
+        moved = float(np.linalg.norm(s.payload_world - s.payload_deck))
+        assert moved > 1.0 and worst < 1e-6, (worst, moved)
+    finally:
+        b.close()

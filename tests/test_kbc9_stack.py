@@ -36,11 +36,12 @@ def test_the_kbc9_controller_file_is_chosen_and_checked():
 
 
 def test_the_kbc9_controller_file_is_controller_toml_but_for_the_gains():
-    """controller-kbc9.toml is a copy of controller.toml with 9-row [smc] gains: every other table
-    (loop, modifier, supervisor, ...) must follow controller.toml's, or kbc9 runs drift from kbc7's."""
+    """controller-kbc9.toml is a copy of controller.toml with 9-row [smc] gains and the 9-DOF paper's
+    stack's [ninedof] table: every other table (loop, modifier, supervisor, stack, ...) must follow
+    controller.toml's, or kbc9 runs drift from kbc7's."""
     kbc9, kbc7 = load_controller_config(model="kbc9"), load_controller_config(model="kbc7")
-    assert set(kbc9) == set(kbc7)
-    for table in sorted(k for k in kbc7 if k != "smc" and not k.startswith("_")):  # _path: the file
+    assert set(kbc9) == set(kbc7) and kbc9["ninedof"] is not None and kbc7["ninedof"] is None
+    for table in sorted(k for k in kbc7 if k not in ("smc", "ninedof") and not k.startswith("_")):  # _path: the file
         assert kbc9[table] == kbc7[table], table
     assert {k: v[:5] for k, v in kbc9["smc"].items()} == {k: v[:5] for k, v in kbc7["smc"].items()}
 

@@ -113,3 +113,31 @@ def test_world_frame_holds_the_payload_still_on_a_heaving_ship(kbc9, cfg9):
     assert st.switch.strength == 1.0 and world[-1][1].world_strength == 1.0
     assert span(deck) > 0.5  # 2 x 0.3 m
     assert span(world) < 0.1 * span(deck), (span(world), span(deck))
+
+
+def test_frame_sections_cut_the_run_as_table_2_does():
+    """rt_controller/frame_sections.py on a synthetic deck -> world -> deck run on a heaving ship
+    (0.5 m, 0.1 Hz): in deck frame the payload rides the deck (deck error 0, world error the heave's
+    RMS on z), in world frame it stays still (world error 0, deck error the heave's); transitions
+    excluded; the paper's lettering and improvements (Table 2)."""
+    from rt_controller.frame_sections import FrameSections
+
+    sec = FrameSections(winch_radius=0.5, t_from=1.0)
+    desired = np.array([6.0, 0.0, 1.0])
+    for k in range(9000):
+        t = k * DT
+        s_wf = 0.0 if t < 30 else min(1.0, (t - 30) / 5) if t < 60 else max(0.0, 1 - (t - 60) / 5)
+        h = 0.5 * math.sin(2 * math.pi * 0.1 * t)
+        payload = desired - np.array([0.0, 0.0, s_wf * h])
+        world = payload + np.array([0.0, 0.0, h])  # a level ship heaving: world = deck + heave
+        sec.add(t, s_wf, payload, desired, world, [0.1, 0.2, 0.0, 0.0, 0.4, 0, 0, 0, 0])
+    s = sec.summary()
+    phases = [x["phase"] for x in s["sections"]]
+    assert phases == ["deck", "transition", "world", "transition", "deck"]
+    assert s["sections"][0]["t_s"][0] == 1.0  # from the window's start
+    rms = 0.5 / math.sqrt(2) / 3  # z's RMS averaged over x, y, z
+    t2 = s["table2"]
+    assert t2["a"] < 1e-9 and t2["c"] < 1e-9 and t2["e"] < 1e-9
+    assert abs(t2["b"] - rms) < 0.01 and abs(t2["d"] - rms) < 0.01 and abs(t2["f"] - rms) < 0.01
+    assert t2["deck_improvement_pct"] > 99.9 and t2["world_improvement_pct"] > 99.9
+    assert abs(t2["speed_deck_m_s"] - (0.2 + 0.5 * 0.4) / 4) < 1e-9  # |d1'|, |d2'|, |d3'|, r_w |theta_w'|

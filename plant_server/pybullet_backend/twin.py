@@ -91,7 +91,10 @@ class PybulletTwin(TwinInputs, PlantBackend):
         self.dt = 1.0 / self.cfg["physics"]["rate_hz"]
         act = self.crane["actuators"]
         self.act = self.actuators = Actuators(
-            act["b"], act["deadzone"], act["saturation"], self.pert.time_constant_scale
+            act["b"],
+            act["deadzone"],
+            [v * self.pert.saturation_scale for v in act["saturation"]],
+            self.pert.time_constant_scale,
         )
         self.m_payload = ine["m_payload"] * self.pert.mass_scale
         self.m_hanging = hanging_mass(ine, model, self.pert.mass_scale)  # what the rope carries
