@@ -83,6 +83,7 @@ class AntiSwayController:
     def set_limits(self, lo, hi) -> None:
         """The plant's effort limits (ACCEPT u_min, u_max)."""
         self.lim_lo, self.lim_hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+        self.stack.set_saturation(np.minimum(-self.lim_lo, self.lim_hi))
 
     def begin(self, resuming: bool) -> None:
         """A new START: the stack restarts from the first measured state, continuing its trajectory

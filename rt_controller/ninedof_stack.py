@@ -22,6 +22,11 @@ module only chains them. Readings of the chain, written once here:
   pass 2 smooths the setpoints the SMC differentiates.
 - ``mode``: "selftune" adapts ξ and Υ (13)-(16); "static" holds them at their initial values;
   "off" applies no compensation (x_dm = the tip target; the paper's "no anti-sway" reference).
+- Ours: the 7-DOF stack's supervisor (rt_controller/supervisor.py, [supervisor]) watches this
+  stack too (saturation, end stops, sway growth, pass 2's error, the deck-frame modification) and
+  scales the compensation x_dm − tip target (and z_DF − 1) by its authority, down to none; FROZEN
+  freezes ξ and Υ. The world-frame part counts as compensation (it moves the tip by the ship's
+  motion), not as the "modification" alarm's, which watches x_DF, y_DF only.
 The Smith predictor (7-DOF stack) is shared through SetpointTracker. Pure and clock-free; real-time
 safe after the first step (3×3 and small solves, the compiled tip).
 """
@@ -32,6 +37,7 @@ import math
 
 import numpy as np
 
+from . import deck_frame
 from .deck_frame_compensation import DeckFrameCompensation, DeckFrameConfig
 from .frame_switch import Frame, FrameSwitch, FrameSwitchConfig
 from .jib_extension_optimizer import JibExtensionConfig, JibExtensionOptimizer
@@ -39,6 +45,7 @@ from .models.base import CraneModel
 from .operator_rate import AutomatedRate, RateLimiter, RateLimits, RecordedRate
 from .setpoint_tracking import SetpointTracker
 from .stack import Measurement, StackOutput
+from .supervisor import Signals, Supervisor, SupervisorConfig
 from .tip_mapping import TipMapping, TipMappingConfig
 from .trajectory_integrator import TrajectoryIntegrator
 from .world_frame import world_frame_terms
@@ -90,7 +97,11 @@ class NineDofStack:
         self.r_w = model.winch_radius
         self.started = False
         self.resuming = False
+        self.supervisor = Supervisor(SupervisorConfig.from_config(cfg["supervisor"]), self._mode == "selftune")
         self.events: list = []
+        self._strokes = [(k, model.dof_names.index(k), lo, hi) for k, (lo, hi) in s.items() if k in model.dof_names]
+        self._opt_error = 0.0
+        self._modification = 0.0
         self.live_rate = np.zeros(3)  # a live console's latest rate (m/s) and its age (s): operator_input
         self.live_age_s = math.inf
         self.live_tip = 0.0  # z_O (m/s)
@@ -101,6 +112,10 @@ class NineDofStack:
     @property
     def mode(self) -> str:
         return self._mode
+
+    def set_saturation(self, sat) -> None:
+        """The plant's effort limits (ACCEPT's, per actuator): the saturation alarm and the predictor use them."""
+        self.tracker.saturation = np.asarray(sat, dtype=float)
 
     def operator_input(self, rate, age_s: float, enable: bool, press: int, frame: int, tip_override: float) -> None:
         """The live console's latest input (SPEC.md 11), handed over by the loop before ``step``:
@@ -144,6 +159,7 @@ class NineDofStack:
         q_d0 = q.copy()
         q_d0[model.sway] = model.sway_rest
         self.tracker.start(q_d0)
+        self.supervisor.reset(m.t)
         self.started = True
 
     def resume(self, m: Measurement) -> None:
@@ -155,6 +171,7 @@ class NineDofStack:
         q_d0 = q.copy()
         q_d0[model.sway] = model.sway_rest
         self.tracker.start(q_d0)
+        self.supervisor.engage()
         self.started = True
 
     def step(self, m: Measurement, dt: float, delay_periods: int = 0, period_s: float | None = None) -> StackOutput:
@@ -189,22 +206,27 @@ class NineDofStack:
         # pass 1 (6)-(10) within q_max/min,1: its error limits the trajectory's growth
         r1 = self.optimizer.solve(self.x1, target, self.lo1, self.hi1, m.roll, m.pitch)
         self.x1, self.err1 = r1.x, r1.error_m
-        # compensation (11)-(32)
-        _, payload, l8 = model.feedback(q, m.roll, m.pitch)
+        # compensation (11)-(32), scaled by the supervisor's authority
+        tip, payload, l8 = model.feedback(q, m.roll, m.pitch)
         payload_desired = self.payload0 + xd
+        up = deck_frame.gravity_up(m.roll, m.pitch)
+        sway = (payload - tip)[:2] + (l8 + model.payload_below_hook) * np.asarray(up)[:2]
+        dec = self.supervisor.step(m.t, dt, self._signals(q, m, sway))
         if self._mode == "off":
             x_dm, l8_dm, strength = target, self.l8_d, 0.0
         else:
             err = payload[:2] - payload_desired[:2]
             rope = l8 + model.payload_below_hook
-            df = self.deck.step(dt, m.roll, m.pitch, rope, err, tune=self._mode == "selftune")
+            df = self.deck.step(dt, m.roll, m.pitch, rope, err, tune=self._mode == "selftune" and dec.tune)
             wf = world_frame_terms(m.imu_pos, (m.roll, m.pitch, m.yaw), self.base, r1.tip)
             wf_part = self.switch.step(dt, wf, float(payload_desired[2]))
-            x_dm = target + np.array([df.x_df, df.y_df, 0.0]) + wf_part
-            l8_dm, strength = self.l8_d * df.cable_factor, self.switch.strength
+            a = dec.authority
+            self._modification = math.hypot(df.x_df, df.y_df) * a
+            x_dm = target + a * (np.array([df.x_df, df.y_df, 0.0]) + wf_part)
+            l8_dm, strength = self.l8_d * (1.0 + a * (df.cable_factor - 1.0)), self.switch.strength
         # pass 2 (6)-(10) within q_max/min,2, and the winch angle for l8,dm (7-DOF eq. (8))
         r2 = self.optimizer.solve(self.x2, x_dm, self.lo2, self.hi2, m.roll, m.pitch)
-        self.x2 = r2.x
+        self.x2, self._opt_error = r2.x, r2.error_m
         _, _, l_c = model.tip_jacobian(r2.x, m.roll, m.pitch)
         raw_q = np.empty(model.n_dof)
         raw_q[model.arm] = r2.x
@@ -212,6 +234,8 @@ class NineDofStack:
         raw_q[model.sway] = model.plumb_sway(r2.x, m.roll, m.pitch)
         efforts, ref = self.tracker.step(m, q, raw_q, dt, delay_periods, period_s)
         xi = np.array([self.deck.xi[0], self.deck.xi[1], self.deck.upsilon[0], self.deck.upsilon[1]])
+        new = tuple(self.supervisor.events[len(self.events) :])
+        self.events.extend(new)
         return StackOutput(
             efforts,
             ref[0],
@@ -222,5 +246,18 @@ class NineDofStack:
             payload,
             r2.error_m,
             l8,
+            int(dec.level),
+            dec.authority,
+            new,
             world_strength=strength,
         )
+
+    def _signals(self, q: np.ndarray, m: Measurement, sway: np.ndarray) -> Signals:
+        """The supervisor's inputs (as the 7-DOF stack's): saturation, strokes measured and set, the
+        rope's deviation from the plumb line, pass 2's error, the deck-frame modification."""
+        sat = bool(np.any(np.abs(m.f_applied) >= 0.98 * self.tracker.saturation))
+        strokes = []
+        for name, i, lo, hi in self._strokes:
+            strokes.append((name, float(q[i]), lo, hi))
+            strokes.append((name + " setpoint", float(self.x2[i]), lo, hi))
+        return Signals(sat, tuple(strokes), float(np.hypot(sway[0], sway[1])), self._opt_error, self._modification)

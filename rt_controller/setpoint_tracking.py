@@ -30,6 +30,7 @@ class SetpointTracker:
         self.smc = SlidingModeController(model, SmcGains.from_config(cfg["smc"], model))
         self.acceleration = AccelerationObserver(AccelerationConfig.from_config(cfg["acceleration"]))
         self.ref: ReferenceFilter | None = None
+        self.saturation = np.asarray(model.saturation, dtype=float)  # the plant's limits (ACCEPT), set_saturation
         self._sent: list[np.ndarray] = []  # the last commands, oldest first (delay_compensation's in flight)
 
     def start(self, q_d0: np.ndarray) -> None:
@@ -59,7 +60,7 @@ class SetpointTracker:
                 model, q, m.qd, m.f_applied, flight, ref, bias, period, m.roll, m.pitch
             )
         out = self.smc.step(qs, qds, fs, ref, m.roll, m.pitch, m.roll_rate, m.pitch_rate, qdd_of)
-        self._sent.append(np.clip(out.efforts, -model.saturation, model.saturation))
+        self._sent.append(np.clip(out.efforts, -self.saturation, self.saturation))
         if len(self._sent) > MAX_IN_FLIGHT:
             del self._sent[0]
         return out.efforts, ref

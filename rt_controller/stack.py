@@ -110,6 +110,10 @@ class AntiSwayStack:
     def ref(self):
         return self.tracker.ref
 
+    def set_saturation(self, sat) -> None:
+        """The plant's effort limits (ACCEPT's, per actuator): the saturation alarm and the predictor use them."""
+        self.tracker.saturation = np.asarray(sat, dtype=float)
+
     def operator_input(self, rate, age_s: float, enable: bool, press: int, frame: int, tip_override: float) -> None:
         """The 7-DOF stack follows its planned trajectory: an operator's input is ignored."""
 
@@ -228,7 +232,7 @@ class AntiSwayStack:
 
     def _signals(self, q: np.ndarray, m: Measurement, sway: np.ndarray) -> Signals:
         # the applied effort cannot exceed saturation − deadzone (commands are clamped to ±saturation)
-        sat = bool(np.any(np.abs(m.f_applied) >= 0.98 * self.model.saturation))
+        sat = bool(np.any(np.abs(m.f_applied) >= 0.98 * self.tracker.saturation))
         strokes = []
         for name, i, j, lo, hi in self._stroke_idx:
             strokes.append((name, float(q[i]), lo, hi))

@@ -79,6 +79,8 @@ def plots(out: Path) -> list[str]:
     fig.tight_layout()
     fig.savefig(out / "errors.png", dpi=90)
     made.append("errors.png")
+    if "s_wf" in (d.dtype.names or ()) and np.nanmax(d["s_wf"]) > 0:  # the 9-DOF stack's frames
+        made.append(_frames_plot(plt, np, d, out))
     fig, ax = plt.subplots(1, 3, figsize=(12, 3.5))
     for a, col in zip(ax, ("lateness_us", "compute_us", "state_age_us")):
         v = d[col][np.isfinite(d[col])]
@@ -89,3 +91,25 @@ def plots(out: Path) -> list[str]:
     made.append("timing.png")
     plt.close("all")
     return made
+
+
+def _frames_plot(plt, np, d, out: Path) -> str:
+    """frames.png: the world-frame strength S_WF (the 9-DOF paper's eqs. (30)-(32); 0 deck frame,
+    1 world frame) and the actuators' speeds |ḋ1|, |ḋ2|, |ḋ3| and the cable's (from q, m/s)."""
+    t = d["t"]
+    fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    ax[0].plot(t, d["s_wf"], "k-", lw=1.2)
+    ax[0].set_ylabel("S_WF (0 deck, 1 world)")
+    ax[0].set_ylim(-0.05, 1.05)
+    ax[0].grid(alpha=0.3)
+    dt = np.gradient(t)
+    for col, lab in (("q_d1", "boom d1"), ("q_d2", "jib d2"), ("q_d3", "extension d3"), ("l8", "cable l8")):
+        if col in (d.dtype.names or ()):
+            ax[1].plot(t, np.abs(np.gradient(d[col]) / dt), lw=0.7, label=lab)
+    ax[1].set_ylabel("actuator speed (m/s)")
+    ax[1].set_xlabel("t (s)")
+    ax[1].grid(alpha=0.3)
+    ax[1].legend(loc="upper left")
+    fig.tight_layout()
+    fig.savefig(out / "frames.png", dpi=90)
+    return "frames.png"

@@ -141,3 +141,17 @@ def test_frame_sections_cut_the_run_as_table_2_does():
     assert abs(t2["b"] - rms) < 0.01 and abs(t2["d"] - rms) < 0.01 and abs(t2["f"] - rms) < 0.01
     assert t2["deck_improvement_pct"] > 99.9 and t2["world_improvement_pct"] > 99.9
     assert abs(t2["speed_deck_m_s"] - (0.2 + 0.5 * 0.4) / 4) < 1e-9  # |d1'|, |d2'|, |d3'|, r_w |theta_w'|
+
+
+def test_the_supervisor_ramps_out_a_compensation_the_crane_cannot_follow(kbc9, cfg9):
+    """World frame on a ship heaving 4 m (beyond what the tip can follow): pass 2's error stays above
+    [supervisor] optimizer_error_m, the supervisor steps down and its authority scales the
+    compensation out (an Event per transition), as it does for the 7-DOF stack."""
+    heave = lambda t: 4.0 * math.sin(2 * math.pi * 0.1 * t)
+    out, st = _kinematic_run(
+        kbc9, cfg9, 40.0, heave, mode="selftune", frame=Frame.WORLD, automatic=False, rate=lambda t: np.zeros(3)
+    )
+    assert st.events and st.events[0].level_to > st.events[0].level_from, st.events
+    assert min(o.authority for _, o, _, _ in out[-500:]) < 0.5
+    comp = [float(np.linalg.norm(o.x_dm[:3] - o.x_d[:3])) for _, o, _, _ in out]
+    assert max(comp[-300:]) < 0.5 * max(comp), (max(comp[-300:]), max(comp))  # applied, not only reported

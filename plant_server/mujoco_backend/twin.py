@@ -146,7 +146,7 @@ class MujocoTwin(TwinInputs, PlantBackend):
         self.act = self.actuators = Actuators(
             act["b"],
             act["deadzone"],
-            [v * self.pert.saturation_scale for v in act["saturation"]],
+            np.asarray(act["saturation"], dtype=float) * self.pert.saturation_scale,
             self.pert.time_constant_scale,
         )
         self.m_payload = ine["m_payload"] * self.pert.mass_scale
