@@ -125,27 +125,15 @@ _STATUS_FIELDS: tuple[Field, ...] = (
 
 
 def encode_operator(m: OperatorInput | OperatorStatus, key: bytes | None = None) -> bytes:
-    """The datagram of ``m`` (tagged with ``key`` if given). Raises ProtocolError on a bad value."""
-    if isinstance(m, OperatorInput):
-        body = {
-            "rate": [float(x) for x in _rate3(list(m.rate), "rate")],
-            "enable": _bool(m.enable, "enable"),
-            "press": _uint(m.press, "press"),
-            "frame": _frame(m.frame, "frame"),
-            "tip_override": _tip(m.tip_override, "tip_override"),
-        }
-        mtype = TYPE_OPERATOR
-    else:
-        body = {
-            "t": _float(m.t, "t"),
-            "payload": [float(x) for x in _vec3(list(m.payload), "payload")],
-            "target": [float(x) for x in _vec3(list(m.target), "target")],
-            "frame": _frame(m.frame, "frame"),
-            "s_wf": _unit(m.s_wf, "s_wf"),
-            "deadman": _bool(m.deadman, "deadman"),
-            "ack_seq": _uint(m.ack_seq, "ack_seq"),
-        }
-        mtype = TYPE_STATUS
+    """The datagram of ``m`` (tagged with ``key`` if given): each field checked by the validator its
+    decoder uses, so nothing is sent that a receiver would refuse. Raises ProtocolError on a bad value."""
+    op = isinstance(m, OperatorInput)
+    fields = _OPERATOR_FIELDS if op else _STATUS_FIELDS
+    body = {}
+    for name, check, _ in fields:
+        v = getattr(m, name)
+        body[name] = check(list(v) if isinstance(v, tuple) else v, name)
+    mtype = TYPE_OPERATOR if op else TYPE_STATUS
     return _encode_datagram(mtype, m.session_id, m.seq, m.send_time_ns, body, key, DOMAIN_OPERATOR)
 
 

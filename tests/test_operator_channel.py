@@ -47,11 +47,10 @@ def test_tags_are_checked_and_their_domain_is_the_operators():
         decode_operator(encode_operator(_op()), KEY)
     assert e.value.reason is Reason.MISSING_TAG
     # the same bytes tagged as a data-channel datagram (domain KBCP/1 udp) do not verify here
-    body = data[HEADER_BYTES:-16]
     from protocol.codec import _DOMAIN_UDP, _tag
 
     forged = data[:-16] + _tag(KEY, _DOMAIN_UDP, data[:-16])
-    assert forged != data and body
+    assert forged != data and len(data) > HEADER_BYTES + 16
     with pytest.raises(ProtocolError) as e:
         decode_operator(forged, KEY)
     assert e.value.reason is Reason.BAD_TAG
