@@ -398,6 +398,10 @@ def test_dissector_flags_what_the_reference_codec_rejects(tmp_path):
     import random
 
     from protocol import ProtocolError, codec
+    from protocol.operator import decode_operator
+
+    def reference(data: bytes) -> None:  # the data channel's codec, or the operator channel's (SPEC.md 11)
+        (decode_operator if len(data) > 5 and data[5] in (3, 4) else codec.decode)(data)
 
     rng = random.Random(20240607)
     dport_u, dport_t = 47101, 47100  # the preferences' defaults
@@ -408,6 +412,22 @@ def test_dissector_flags_what_the_reference_codec_rejects(tmp_path):
             6,
             msgpack.packb(
                 {"u": [1.0, -2e5, 3e4, 0.0, 5e2], "echo_seq": 5, "echo_time_ns": 12345, "recv_time_ns": 999, "flags": 0}
+            ),
+        ),
+        _datagram(3, 7, msgpack.packb({"rate": [0.1, -0.2, 0.0], "enable": True, "press": 2, "frame": 2})),
+        _datagram(
+            4,
+            8,
+            msgpack.packb(
+                {
+                    "t": 1.25,
+                    "payload": [6.0, 0.1, 1.2],
+                    "target": [6.0, 0.0, 1.16],
+                    "frame": 1,
+                    "s_wf": 0.5,
+                    "deadman": False,
+                    "ack_seq": 7,
+                }
             ),
         ),
     ]
@@ -452,7 +472,7 @@ def test_dissector_flags_what_the_reference_codec_rejects(tmp_path):
     for base in bases_u:
         for data in [base] + [_mutate(rng, base) for _ in range(150)]:
             try:
-                codec.decode(data)
+                reference(data)
                 rejected = False
             except ProtocolError:
                 rejected = True

@@ -239,7 +239,9 @@ PLANT_CASES = [
     ("no_reset", ("srt",), set(), None, {"srt.reset_restores_initial_condition"}, NONE, ()),
     # a plant that applies COMMANDs outside RUNNING also applies those in flight when RESET comes
     # (UDP, sent just before the RESET on TCP) and so may have moved off the initial condition by
-    # the kit's sample: reset_restores_initial_condition may fail with it (CI: 3e-1 after RESET)
+    # the kit's sample: reset_restores_initial_condition may fail with it (CI: 3e-1 after RESET);
+    # and a COMMAND in flight at the STOP releases its brakes: stop_brakes_on may warn (a slow
+    # hour, 2026-12-20: flags NONE after the STOP)
     (
         "applies_after_stop",
         ("srt",),
@@ -247,7 +249,7 @@ PLANT_CASES = [
         None,
         {"srt.stop_commands_ignored", "srt.reset_commands_ignored"},
         NONE,
-        ("srt.reset_restores_initial_condition",),
+        ("srt.reset_restores_initial_condition", "srt.stop_brakes_on"),
     ),
     (
         "applies_pre_start_echo",

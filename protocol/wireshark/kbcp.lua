@@ -40,9 +40,10 @@ local MAX_DEPTH = 8           -- v1 bodies nest 2 deep; room for 1.x, bounded
 local MAX_NODES = 2048        -- per body; a 1400 B datagram has far fewer values
 local MAX_RATE = 10000.0
 local DOMAIN_UDP = "KBCP/1 udp\0"
+local DOMAIN_OP = "KBCP/1 op\0"  -- the operator channel's tags (SPEC.md 11.1)
 local DOMAIN_TCP = "KBCP/1 tcp\0"
 
-local DGRAM_TYPES = { [1] = "STATE", [2] = "COMMAND" }
+local DGRAM_TYPES = { [1] = "STATE", [2] = "COMMAND", [3] = "OPERATOR", [4] = "STATUS" }  -- 3, 4: SPEC.md 11
 
 local JOINTS = {
     [7] = { "theta0", "d1", "d2", "d3", "theta_w", "theta6", "theta7" },
@@ -86,6 +87,22 @@ local SCHEMAS = {
         { "echo_time_ns", "uint", unit = "ns", desc = "that STATE's send_time_ns" },
         { "recv_time_ns", "uint", unit = "ns", desc = "controller clock when that STATE arrived" },
         { "flags", "uint", opt = true, bits = COMMAND_FLAG_BITS, desc = "command flags" },
+    } },
+    OPERATOR = { abbr = "operator", fields = {
+        { "rate", "vec", len = 3, names = XYZ, unit = "m/s", check = "oprate", desc = "payload rate asked for, deck frame" },
+        { "enable", "bool", desc = "dead-man switch held" },
+        { "press", "uint", opt = true, desc = "frame-button presses so far" },
+        { "frame", "uint", opt = true, check = "frame", desc = "frame of the last press (1 deck, 2 world)" },
+        { "tip_override", "float", opt = true, unit = "m/s", check = "oprate", desc = "z_O, the tip's vertical rate" },
+    } },
+    STATUS = { abbr = "status", fields = {
+        { "t", "float", unit = "s", desc = "plant time of the state described" },
+        { "payload", "vec", len = 3, names = XYZ, unit = "m", desc = "payload, deck frame" },
+        { "target", "vec", len = 3, names = XYZ, unit = "m", desc = "desired payload, deck frame" },
+        { "frame", "uint", check = "frame", desc = "frame asked for (1 deck, 2 world)" },
+        { "s_wf", "float", check = "unit", desc = "world-frame strength S_WF" },
+        { "deadman", "bool", desc = "the dead-man rule zeroes the rate" },
+        { "ack_seq", "uint", desc = "last OPERATOR seq applied" },
     } },
     HELLO = { abbr = "hello", fields = {
         { "version", "uint", desc = "protocol version" },
@@ -182,6 +199,8 @@ for msg, schema in pairs(SCHEMAS) do
             f = ProtoField.double(abbr, key, desc)
         elseif kind == "uint" then
             f = ProtoField.uint64(abbr, key, spec.hex and base.HEX or base.DEC, nil, nil, desc)
+        elseif kind == "bool" then
+            f = ProtoField.bool(abbr, key, base.NONE, nil, nil, desc)
         else
             f = ProtoField.string(abbr, key, base.ASCII, desc)
         end
@@ -627,6 +646,9 @@ local function range_problem(spec, node)
     if spec.check == "pos" and not (x > 0) then return "must be > 0" end
     if spec.check == "port" and not (x >= 1 and x <= 65535) then return "port outside 1..65535" end
     if spec.check == "nonzero" and x == 0 then return "must not be 0" end
+    if spec.check == "oprate" and not (math.abs(x) <= 10) then return "|rate| > 10 m/s" end
+    if spec.check == "frame" and not (x == 0 or x == 1 or x == 2) then return "frame not 0, 1 or 2" end
+    if spec.check == "unit" and not (x >= 0 and x <= 1) then return "outside [0, 1]" end
     return nil
 end
 
@@ -669,6 +691,14 @@ local function add_known(tree, tvb, msg, spec, node)
             it:append_text(#names > 0 and (" (" .. table.concat(names, ", ") .. ")") or " (none)")
         end
         return it, shown
+    elseif kind == "bool" then
+        if node.t ~= "bool" then
+            local it = add_generic(tree, tvb, node, key)
+            bad(it, key .. ": expected bool, got " .. node.t .. " (bad_type)")
+            return it
+        end
+        local it = tree:add(spec.field, r, node.v, key .. ": " .. tostring(node.v))
+        return it, tostring(node.v)
     elseif kind == "str" then
         if node.t ~= "str" then
             local it = add_generic(tree, tvb, node, key)
@@ -703,7 +733,8 @@ local function add_known(tree, tvb, msg, spec, node)
                     if spec.names == "joints" and nm then u = JOINT_UNITS[nm] .. (spec.rate and "/s" or "") end
                     local e = it:add(spec.field, er, el.num, label .. (nm and (" " .. nm) or "") .. ": " .. fmt_num(el) ..
                         (u and (" " .. u) or ""))
-                    if not is_finite(el.num) then bad(e, label .. ": not finite (non_finite)") end
+                    if not is_finite(el.num) then bad(e, label .. ": not finite (non_finite)")
+                    elseif spec.check == "oprate" and math.abs(el.num) > 10 then bad(e, label .. ": |rate| > 10 m/s (out_of_range)") end
                     parts[#parts + 1] = string.format("%.4g", el.num)
                 else
                     bad(add_generic(it, tvb, el, label), label .. ": expected a number, got " .. el.t .. " (bad_type)")
@@ -906,7 +937,8 @@ local function dissect_datagram(tvb, pinfo, tree)
         t:add_proto_expert_info(E.malformed, "no body (malformed)")
     end
     if tagged then
-        if n >= expected then add_tag(t, tvb, HEADER_BYTES + blen, DOMAIN_UDP, tvb:raw(0, HEADER_BYTES + blen)) end
+        local domain = (mtype == 3 or mtype == 4) and DOMAIN_OP or DOMAIN_UDP
+        if n >= expected then add_tag(t, tvb, HEADER_BYTES + blen, domain, tvb:raw(0, HEADER_BYTES + blen)) end
     else
         note_missing_tag(t)
     end
