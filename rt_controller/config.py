@@ -24,6 +24,7 @@ __all__ = [
     "controller_config_path",
     "load_controller_config",
     "load_scenario_control",
+    "stack_kind",
     "with_stack",
 ]
 
@@ -205,6 +206,11 @@ def load_controller_config(
     return out
 
 
+def stack_kind(cfg: dict) -> str:
+    """A checked config's [stack] kind: "7dof" (also without a [stack] table) or "9dof" (rt_controller/stacks.py)."""
+    return (cfg.get("stack") or {}).get("kind", "7dof")
+
+
 def with_stack(cfg: dict, kind: str | None) -> dict:
     """``cfg`` with [stack] kind = ``kind`` (a scenario's choice; None: unchanged), checked again."""
     if kind is None:
@@ -216,7 +222,7 @@ def with_stack(cfg: dict, kind: str | None) -> dict:
 
 def _check_ninedof(path: Path, out: dict) -> None:
     """[stack] kind = "9dof" needs a [ninedof] table whose numbers the stages accept."""
-    if (out.get("stack") or {}).get("kind") != "9dof":
+    if stack_kind(out) != "9dof":
         return
     n = out.get("ninedof")
     if n is None:

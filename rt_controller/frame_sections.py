@@ -26,6 +26,8 @@ import math
 
 import numpy as np
 
+from .config import stack_kind
+
 LETTERS_DECK, LETTERS_WORLD = "abc", "def"
 
 
@@ -110,6 +112,6 @@ class FrameSections:
 def sections_for(cfg: dict, winch_radius: float, rmse_window: tuple[float, float]) -> FrameSections | None:
     """The accounting for a run of the 9-DOF stack ([stack] kind = "9dof"), from the RMSE window's
     start; None for other stacks."""
-    if (cfg.get("stack") or {}).get("kind") != "9dof":
+    if stack_kind(cfg) != "9dof":
         return None
     return FrameSections(winch_radius, rmse_window[0])

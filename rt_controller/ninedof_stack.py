@@ -69,7 +69,7 @@ class NineDofStack:
 
     def __init__(self, model: CraneModel, cfg: dict, modifier: str | None = None, scale: float | None = None) -> None:
         """``modifier``: "off", "static" or "selftune" (None: [ninedof] mode); ``scale`` multiplies the
-        operator's rates (a scenario's trajectory_scale; None: 1)."""
+        scripted or recorded rates (a scenario's trajectory_scale; None: 1), not a live console's."""
         self.model, self.cfg = model, cfg
         n = cfg["ninedof"]
         self.n = n
@@ -188,7 +188,7 @@ class NineDofStack:
         if self.source is not None:
             raw, age = self.source.rate(t_run) * self.scale, 0.0
         else:
-            raw, age = self.live_rate * self.scale, self.live_age_s
+            raw, age = self.live_rate, self.live_age_s  # the operator's own rate: no scenario scale
         rate = self.limiter.step(raw, dt, age)
         if self._frame_asked is not None:  # the operator's button (section 3.2.3, manual control)
             self.switch.request(self._frame_asked)

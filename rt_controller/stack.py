@@ -50,7 +50,7 @@ class StackOutput:
     q_d: np.ndarray  # filtered setpoints (model.n_dof)
     x_d: np.ndarray  # desired tip x, y, z and cable length (deck frame)
     x_dm: np.ndarray  # modified targets (eqs. (71)-(74))
-    xi: np.ndarray  # ξx, ξy, ξz, ξl
+    xi: np.ndarray  # ξx, ξy, ξz, ξl (9-DOF stack: ξx, ξy, Υx, Υy, eqs. (13)-(16); ticks.csv xi_z, xi_l hold Υ)
     payload_desired: np.ndarray  # deck frame: below the desired tip by l_d (+ the model's payload_below_hook)
     payload: np.ndarray  # deck frame, from the measured q (kinematics)
     opt_error_m: float

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
+from .config import stack_kind
 from .models.base import CraneModel
 from .ninedof_stack import NineDofStack
 from .stack import AntiSwayStack, Measurement, StackOutput
@@ -36,11 +37,6 @@ class Stack(Protocol):
 
 
 STACKS: dict[str, type] = {"7dof": AntiSwayStack, "9dof": NineDofStack}
-
-
-def stack_kind(cfg: dict) -> str:
-    """The config's [stack] kind ("7dof" without a [stack] table)."""
-    return (cfg.get("stack") or {}).get("kind", "7dof")
 
 
 def create_stack(model: CraneModel, cfg: dict, modifier: str | None = None, scale: float | None = None) -> Stack:
