@@ -564,8 +564,17 @@ class ControllerManager:
             if self._not_running(st):
                 return LoopOutcome.LOST
             phase.observe(link.latest_recv_ns, st.t)
-            # a late state pulls the deadlines later (trigger "state": to lead_ns before the arrival)
-            sched.correct(this_deadline - (link.latest_recv_ns + tick_offset_ns()))
+            # a STATE of an earlier period still unused (one more in the stream than ticks: the
+            # STATE answering START, a plant's burst after a hiccup): answer it now, then run this
+            # period again at once for its own STATE. Otherwise every later tick stays one STATE
+            # behind (its age near a period, the command at the plant's boundary), and the phase
+            # lock's bounded steps take some 20 periods to work it off
+            behind = not tick.repeat and link.latest_recv_ns < this_deadline - tick_offset_ns() - p_ns // 2
+            if behind:
+                sched.again()
+                self.stats.catch_ups += 1
+            else:  # a late state pulls the deadlines later (trigger "state": to lead_ns before the arrival)
+                sched.correct(this_deadline - (link.latest_recv_ns + tick_offset_ns()))
             if not self._running_seen:
                 continue  # a STATE sent before the plant took our START: its echo would be refused
             if self._elapsed(st) >= self.opt.duration_s:
@@ -607,6 +616,7 @@ class ControllerManager:
             "replayed_commands": s.replayed,
             "command_copies": self.copies,
             "late_states": s.late_states,
+            "catch_ups": s.catch_ups,
             "diagnostics": self.record.diagnostics_summary(),
             "timing_us": {k: s.pct(k) for k in ("lateness", "compute", "rtt", "state_age")},
             "datagrams": {

@@ -27,6 +27,7 @@ class Tick:
     now_ns: int  # when the wait ended
     late_us: float  # now - the deadline it woke for (before skipping), µs
     skipped: int  # whole periods skipped (an overrun); 0 normally
+    repeat: bool = False  # this period's deadline again, at once (FixedRateScheduler.again)
 
 
 class FixedRateScheduler:
@@ -36,6 +37,7 @@ class FixedRateScheduler:
         self.fine = min(fine_spin_s, 0.5 * period_ns / 1e9)
         self.drain = drain
         self.deadline = 0
+        self._again = False
 
     def start_at(self, first_deadline_ns: int) -> int:
         """Schedule the first tick; a deadline already past rolls on to the next period to come."""
@@ -54,8 +56,19 @@ class FixedRateScheduler:
             await asyncio.sleep(wait)
         self.drain()
 
+    def again(self) -> None:
+        """The next ``wait()`` returns the last tick's deadline again, at once, as a repeat (no
+        lateness): the loop catches up a STATE backlog within one period instead of staying one
+        STATE behind."""
+        self._again = True
+
     async def wait(self) -> Tick:
         """Sleep until the next deadline (see the module docstring); then advance it by one period."""
+        if self._again:
+            self._again = False
+            await asyncio.sleep(0)  # serve the session channel
+            self.drain()
+            return Tick(self.deadline - self.period_ns, time.monotonic_ns(), 0.0, 0, repeat=True)
         deadline = self.deadline
         wait = (deadline - time.monotonic_ns()) / 1e9 - self.margin
         if wait > 0:

@@ -59,6 +59,7 @@ class TickStats:
     skipped_cycles: int = 0
     replayed: int = 0  # NRT: re-sent states answered with the command already computed
     late_states: int = 0  # ticks run on a STATE that arrived after the tick's deadline, within the grace
+    catch_ups: int = 0  # ticks that found an earlier period's STATE unused and ran again at once for this one's
     nonfinite: int = 0
     clamped: int = 0
     commands_sent: int = 0

@@ -274,6 +274,31 @@ def test_state_trigger_uses_each_state_sooner(tmp_path):
 
 @pytest.mark.process
 @pytest.mark.timing
+def test_first_ticks_after_start_use_their_own_period_state(tmp_path):
+    """The STATE answering START is one more in the stream than the ticks: a tick that finds an
+    earlier period's STATE unused answers it and runs again at once for its own period's STATE
+    (catch_ups), so the ticks after START are not one STATE behind (state age near a period, the
+    command at the plant's next boundary: HRT faulted in its 4th period so, in a slow hour, and
+    the phase lock's bounded steps took some 20 periods to work the backlog off)."""
+
+    def check(attempt: int) -> list:
+        out = tmp_path / f"run{attempt}"
+        with plant_process() as (_p, ports, _log):
+            r = _controller(
+                ports["session_port"],
+                *("--mode", "srt", "--duration", "1.5", "--scenario", "level-hold", "--out", str(out)),
+            )
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        s = json.loads(r.stdout.splitlines()[-1][len("SUMMARY ") :])
+        ages = [float(row["state_age_us"]) for row in csv.DictReader(open(out / "ticks.csv"))][1:41]
+        old = [round(a) for a in ages if a > 5000.0]  # half the 10 ms period
+        return [("ticks one STATE behind", old, s["catch_ups"], s["timing_us"])] if len(old) > 2 else []
+
+    _twice(check)
+
+
+@pytest.mark.process
+@pytest.mark.timing
 def test_controller_notices_a_killed_plant():
     with plant_process() as (proc, ports, log):
         ctrl = subprocess.Popen(
