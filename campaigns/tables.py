@@ -1,7 +1,7 @@
-"""crane-tables: the 7-DOF paper's results by one command, on the campaign engine.
+"""crane-tables: the two papers' results by one command, on the campaign engine.
 
-    crane-tables --out DIR [--quick] [--only headline,table5,table6] [--engine mujoco|pybullet]
-                 [--seeds 6,7,8] [--dask local|tcp://..] [--workers N]
+    crane-tables --out DIR [--quick] [--only headline,table5,table6,kbc9-table2,kbc9-table3,kbc9-table4]
+                 [--engine mujoco|pybullet] [--seeds 6,7,8] [--dask local|tcp://..] [--workers N]
 
 Reproduces, each twice (the paper's modifier settings and ours) beside the paper's printed
 numbers (../shared/seeds/000_b9ee4bbc174662ee.txt):
@@ -14,6 +14,8 @@ numbers (../shared/seeds/000_b9ee4bbc174662ee.txt):
             runs, RMSE over the last 50 s: the self-tuning reduction against off in x, y, z, l
             (paper, ideal: 92 / 89 / 85 / 81%; +20%: 89 / 92 / 88 / 77%; our reading: those are
             the four scales' x/y-average reductions, the paper's Figs. 15-16 being unavailable).
+The 9-DOF paper's Tables 2, 3 and 4 (../shared/seeds/001_5b125b843d9ad4a2.txt): kbc9-table2,
+kbc9-table3, kbc9-table4, see campaigns/ninedof_tables.py.
 Every cell is a mean over sea seeds (the synthetic sea state 6 of configs/ship/sea_state_6.toml,
 ``--seeds``) with a paired bootstrap interval; DIR gets report.md, results.csv (the engine's),
 tables.csv (one row per cell) and plots. ``--quick``: fewer cells, one seed, shorter runs (a
@@ -31,6 +33,7 @@ from pathlib import Path
 
 from kbc_config import cli
 
+from . import ninedof_tables
 from .engine import execute
 from .spec import RunItem, base_spec
 from .stats import paired_reduction
@@ -68,6 +71,7 @@ VARIANTS = {
 no supervisor) and ours (configs/controller.toml as it is)."""
 
 SCALES = (0.8, 0.9, 1.0, 1.1, 1.2)
+PARTS = ("headline", "table5", "table6", *ninedof_tables.PARTS)
 
 
 def _item(
@@ -145,6 +149,7 @@ def items(only: set[str], seeds: list[int], engine: str, quick: bool) -> list[Ru
                                     trajectory_scale=scale,
                                 )
                             )
+    out += ninedof_tables.items(only, seeds, engine, quick)
     return out
 
 
@@ -249,6 +254,7 @@ def summarise(rows: list[dict]) -> dict[str, list[dict]]:
                     row[f"reduction_{k}"], row[f"ci_low_{k}"], row[f"ci_high_{k}"] = p.reduction, p.ci_low, p.ci_high
                 cells.append(row)
     out["table6"] = cells
+    out.update(ninedof_tables.summarise(rows))
     return out
 
 
@@ -258,11 +264,11 @@ def _pct(v) -> str:
 
 def write_report(out: Path, s: dict[str, list[dict]], ledger: dict, quick: bool, engine: str) -> None:
     L = [
-        f"# crane-tables{' (quick)' if quick else ''}: the 7-DOF paper's results",
+        f"# crane-tables{' (quick)' if quick else ''}: the papers' results",
         "",
         f"Engine {engine}; git {ledger.get('git', {}).get('rev')}; every cell a mean over seeds of the synthetic "
-        "sea state 6 with a 95% paired bootstrap interval. `paper` = the paper's modifier as written (tilt plumb, "
-        "sign law, no damper, no clip, no supervisor); `ours` = configs/controller.toml.",
+        "sea state 6 with a 95% paired bootstrap interval. 7-DOF paper: `paper` = its modifier as written (tilt "
+        "plumb, sign law, no damper, no clip, no supervisor); `ours` = configs/controller.toml.",
         "",
     ]
     if s["headline"]:
@@ -342,6 +348,7 @@ def write_report(out: Path, s: dict[str, list[dict]], ledger: dict, quick: bool,
                 f"{_pct(c['ci_high_xy'])}] |"
             )
         L.append("")
+    L += ninedof_tables.report_lines(s)
     (out / "report.md").write_text("\n".join(L) + "\n")
     cols: list[str] = ["table"]
     for cells in s.values():
@@ -439,18 +446,17 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--quick", action="store_true", help="fewer cells, one seed, shorter runs (a few minutes)")
-    ap.add_argument("--only", help="comma-separated: headline, table5, table6 (default: all)")
+    ap.add_argument("--only", help=f"comma-separated: {', '.join(PARTS)} (default: all)")
     ap.add_argument("--engine", default="mujoco", choices=["mujoco", "pybullet"])
     ap.add_argument("--seeds", help="comma-separated sea seeds (default 6,7,8; --quick: 6)")
     ap.add_argument("--workers", type=int)
     ap.add_argument("--dask", metavar="local|ADDRESS")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
-    only: set[str] = set((a.only or "headline,table5,table6").split(","))
-    if only - {"headline", "table5", "table6"}:
+    only: set[str] = set(a.only.split(",")) if a.only else set(PARTS)
+    if only - set(PARTS):
         print(
-            f"crane-tables: --only: unknown part {sorted(only - {'headline', 'table5', 'table6'})[0]!r} "
-            f"(known: headline, table5, table6)",
+            f"crane-tables: --only: unknown part {sorted(only - set(PARTS))[0]!r} (known: {', '.join(PARTS)})",
             file=sys.stderr,
         )
         return 2

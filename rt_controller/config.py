@@ -50,10 +50,16 @@ NINEDOF_SCHEMA = {  # the 9-DOF paper's stack (rt_controller/ninedof_stack.py); 
     "xi_bounds": "range",
     "xi_initial": ("vec", 2),
     "upsilon_limit_m": "float",
+    # ours: Υ (15)-(16) integrates the error through a low-pass of this time constant (s; 0: the paper's raw error)
+    "upsilon_error_lowpass_s": Optional("float", 0.0),
     "ramp_s": "float",
     "z_thresh_m": "float",
     "automatic_switch": "bool",
     "base_offset_m": ("vec", 3),
+    # the world-frame form (rt_controller/world_frame.py WORLD_TERMS): "paper" (18)-(29), "exact" ours
+    "world_terms": Optional(("enum", ("paper", "exact")), "paper"),
+    # where ξ and Υ adapt (13)-(16): "all" the paper as we read it, "deck" ours (only while S_WF = 0)
+    "adapt_frames": Optional(("enum", ("all", "deck")), "all"),
 }
 _GAINS = ("list", "float")  # one per joint of the model (kbc7: 7, kbc9: 9), checked by SmcGains
 CONTROLLER_SCHEMA = {

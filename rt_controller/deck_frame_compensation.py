@@ -37,6 +37,7 @@ class DeckFrameConfig:
     gamma_per_s: float = 1e-3 * 100.0  # Γx = Γy (1e-3 per 10 ms step)
     xi_bounds: tuple[float, float] = (-0.5, 0.5)
     upsilon_limit_m: float = 0.5
+    error_lowpass_s: float = 0.0  # ours: Υ reads the error through a first-order low-pass of this (s; 0: raw)
 
     def __post_init__(self) -> None:
         lo, hi = self.xi_bounds
@@ -62,6 +63,7 @@ class DeckFrameCompensation:
         self.cfg = cfg
         self.xi = np.array(xi0, dtype=float)
         self.upsilon = np.zeros(2)
+        self.error_lp: np.ndarray | None = None
 
     def step(self, dt: float, roll: float, pitch: float, rope: float, error, tune: bool = True) -> DeckFrameTerms:
         """One step of ``dt`` (s) at roll Θr, pitch Φp (rad), hanging length ``rope`` = l8 + l11 (m),
@@ -77,6 +79,11 @@ class DeckFrameCompensation:
                 elif s_e != s_t and s_e != 0 and s_t != 0 and self.xi[i] < hi:  # second case
                     self.xi[i] = min(hi, self.xi[i] + c.rho_per_s * dt)
             e = np.asarray(error, dtype=float)[:2]
+            if c.error_lowpass_s > 0.0:  # ours: the steady push, not the payload's swing
+                if self.error_lp is None:
+                    self.error_lp = e.copy()
+                self.error_lp = self.error_lp + (dt / (c.error_lowpass_s + dt)) * (e - self.error_lp)
+                e = self.error_lp
             lim = c.upsilon_limit_m
             self.upsilon = np.clip(self.upsilon - c.gamma_per_s * dt * e, -lim, lim)  # (15)-(16), x_e = −error
         x_df = (1.0 + self.xi[0]) * rope * tilt[0] + self.upsilon[0]

@@ -96,6 +96,7 @@ class FrameSections:
         res: dict = {"sections": out}
         main = [s for s in out if s["phase"] != "transition"]
         if [s["phase"] for s in main] == ["deck", "world", "deck"]:
+            res["lettered"] = self._lettered(main)
             a, b, c = (s["deck_average_m"] for s in main)
             d, e, f = (s["world_average_m"] for s in main)
             res["table2"] = {
@@ -105,8 +106,42 @@ class FrameSections:
                 "world_improvement_pct": round(100.0 * (1.0 - e / (0.5 * (d + f))), 2) if d + f > 0 else math.nan,
                 "speed_deck_m_s": round(0.5 * (main[0]["actuator_speed_m_s"] + main[2]["actuator_speed_m_s"]), 5),
                 "speed_world_m_s": main[1]["actuator_speed_m_s"],
+                "active_mean_m": round((a + c + e) / 3.0, 5),
+                "active_pooled_m": round(self._active_pooled(), 5),
             }
         return res
+
+    @staticmethod
+    def _lettered(main: list[dict]) -> dict:
+        """The paper's sections a-f (Table 2): the error frame, the compensation active, start and
+        end (s), RMSE x, y, z and their average (m); improvement_pct for a, c (against b) and e
+        (against the mean of d and f), as the paper computes them."""
+        out: dict = {}
+        for frame, letters in (("deck", LETTERS_DECK), ("world", LETTERS_WORLD)):
+            for letter, sec in zip(letters, main, strict=True):
+                out[letter] = {
+                    "frame": frame,
+                    "active": sec["phase"],
+                    "t_s": sec["t_s"],
+                    "rmse_m": sec[f"{frame}_rmse_m"],
+                    "average_m": sec[f"{frame}_average_m"],
+                }
+        pct = lambda v, ref: round(100.0 * (1.0 - v / ref), 2) if ref > 0 else math.nan
+        out["a"]["improvement_pct"] = pct(out["a"]["average_m"], out["b"]["average_m"])
+        out["c"]["improvement_pct"] = pct(out["c"]["average_m"], out["b"]["average_m"])
+        out["e"]["improvement_pct"] = pct(out["e"]["average_m"], 0.5 * (out["d"]["average_m"] + out["f"]["average_m"]))
+        return out
+
+    def _active_pooled(self) -> float:
+        """Table 3's "average RMSE across sections a, e and c" (our reading: its 0.0546 m is not
+        the plain mean of Table 2's a, c, e, 0.0419 m, seeds README): the RMSE per axis over the
+        pooled ticks of a and c (deck-frame error) and e (world-frame error, its section mean
+        removed), averaged over x, y, z. A long section weighs by its length."""
+        main = [s for s in self.sections if s["phase"] != "transition"]
+        a, b, c = main
+        sq = a["dd"] + c["dd"] + (b["ww"] - b["w"] ** 2 / max(1, b["n"]))
+        n = max(1, a["n"] + b["n"] + c["n"])
+        return float(np.sqrt(np.maximum(0.0, sq) / n).mean())
 
 
 def sections_for(cfg: dict, winch_radius: float, rmse_window: tuple[float, float]) -> FrameSections | None:

@@ -59,7 +59,13 @@ class FrameSwitch:
         """Advance by ``dt`` (s) with the world-frame terms ``wf`` = [x_WF, y_WF, z_WF] (m) and the
         desired payload height ``payload_z`` = z_d + z_i,payload (m, deck frame); returns the
         world-frame part of eqs. (30)-(32), S_WF (x_WF,lock − x_WF) (3, m)."""
-        wf = np.asarray(wf, dtype=float)
+        self.advance(dt, wf, payload_z)
+        return self.strength * (self.lock - np.asarray(wf, dtype=float))
+
+    def advance(self, dt: float, current, payload_z: float) -> float:
+        """``step`` without the paper's difference: the switching, the lock of ``current`` (any array:
+        the paper's terms, or the ship's pose for the exact hold) on activation and the ramp; S_WF."""
+        wf = np.asarray(current, dtype=float)
         if self.cfg.automatic:
             below = payload_z < self.cfg.z_thresh
             if self._below is not None and below != self._below:
@@ -76,4 +82,4 @@ class FrameSwitch:
             self.strength = min(target, self.strength + rate)
         else:
             self.strength = max(target, self.strength - rate)
-        return self.strength * (self.lock - wf)
+        return self.strength

@@ -48,7 +48,7 @@ from .stack import Measurement, StackOutput
 from .supervisor import Signals, Supervisor, SupervisorConfig
 from .tip_mapping import TipMapping, TipMappingConfig
 from .trajectory_integrator import TrajectoryIntegrator
-from .world_frame import world_frame_terms
+from .world_frame import WORLD_TERMS
 
 MODES = ("off", "static", "selftune")
 
@@ -82,9 +82,13 @@ class NineDofStack:
         self.opt_cfg = JibExtensionConfig(n["epsilon_2"], n["epsilon_3"], n["n_i"])
         self.tip_cfg = TipMappingConfig(n["k1"], n["k2"], n["z_r_nominal"], n["l8_min_m"])
         lo, hi = n["xi_bounds"]
-        self.deck_cfg = DeckFrameConfig(n["rho_per_s"], n["gamma_per_s"], (lo, hi), n["upsilon_limit_m"])
+        self.deck_cfg = DeckFrameConfig(
+            n["rho_per_s"], n["gamma_per_s"], (lo, hi), n["upsilon_limit_m"], n["upsilon_error_lowpass_s"]
+        )
         self.switch_cfg = FrameSwitchConfig(n["ramp_s"], n["z_thresh_m"], n["automatic_switch"])
         self.base = tuple(n["base_offset_m"])
+        self.world = WORLD_TERMS[n["world_terms"]](self.base)
+        self._adapt_all = n["adapt_frames"] == "all"
         s = model.strokes
         true_lo = np.array([-np.inf, s["d1"][0], s["d2"][0], s["d3"][0]])
         true_hi = np.array([np.inf, s["d1"][1], s["d2"][1], s["d3"][1]])
@@ -212,18 +216,21 @@ class NineDofStack:
         up = deck_frame.gravity_up(m.roll, m.pitch)
         sway = (payload - tip)[:2] + (l8 + model.payload_below_hook) * np.asarray(up)[:2]
         dec = self.supervisor.step(m.t, dt, self._signals(q, m, sway))
-        if self._mode == "off":
-            x_dm, l8_dm, strength = target, self.l8_d, 0.0
+        if self._mode == "off":  # none applied; S_WF still follows the frame asked for (the sections)
+            strength = self.switch.advance(dt, np.zeros(3), float(payload_desired[2]))
+            x_dm, l8_dm = target, self.l8_d
         else:
             err = payload[:2] - payload_desired[:2]
             rope = l8 + model.payload_below_hook
-            df = self.deck.step(dt, m.roll, m.pitch, rope, err, tune=self._mode == "selftune" and dec.tune)
-            wf = world_frame_terms(m.imu_pos, (m.roll, m.pitch, m.yaw), self.base, r1.tip)
-            wf_part = self.switch.step(dt, wf, float(payload_desired[2]))
+            tune = self._mode == "selftune" and dec.tune and (self._adapt_all or self.switch.strength == 0.0)
+            df = self.deck.step(dt, m.roll, m.pitch, rope, err, tune=tune)
+            wf_part = self.world.part(self.switch, dt, m, r1.tip, target, float(payload_desired[2]))
+            strength = self.switch.strength
             a = dec.authority
-            self._modification = math.hypot(df.x_df, df.y_df) * a
-            x_dm = target + a * (np.array([df.x_df, df.y_df, 0.0]) + wf_part)
-            l8_dm, strength = self.l8_d * (1.0 + a * (df.cable_factor - 1.0)), self.switch.strength
+            ad = a * self.world.deck_weight(strength)
+            self._modification = math.hypot(df.x_df, df.y_df) * ad
+            x_dm = target + ad * np.array([df.x_df, df.y_df, 0.0]) + a * wf_part
+            l8_dm = self.l8_d * (1.0 + ad * (df.cable_factor - 1.0))
         # pass 2 (6)-(10) within q_max/min,2, and the winch angle for l8,dm (7-DOF eq. (8))
         r2 = self.optimizer.solve(self.x2, x_dm, self.lo2, self.hi2, m.roll, m.pitch)
         self.x2, self._opt_error = r2.x, r2.error_m

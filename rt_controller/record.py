@@ -225,8 +225,12 @@ class RunRecord:
         }
 
     def sections_summary(self) -> dict:
-        """{"frame_sections": ...} for a 9-DOF stack run (rt_controller/frame_sections.py), else {}."""
-        return {"frame_sections": self.sections.summary()} if self.sections is not None else {}
+        """{"frame_sections": ..., "sections": the paper's a-f} for a 9-DOF stack run
+        (rt_controller/frame_sections.py; "sections" only for a deck-world-deck run), else {}."""
+        if self.sections is None:
+            return {}
+        fs = self.sections.summary()
+        return {"frame_sections": fs, **({"sections": fs.pop("lettered")} if "lettered" in fs else {})}
 
     def diagnostics_summary(self) -> dict:
         return {f"{n}_{logging.getLevelName(lv).lower()}": c for (n, lv), c in self.diag_counts.items()}

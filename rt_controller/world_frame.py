@@ -69,3 +69,60 @@ def world_frame_terms_closed(imu_pos, imu_rpy, base, tip) -> np.ndarray:
     inner = (c(Th) ** 2 * zt + c(Th) * zB + (xB + xt) * s(Th) - zt) * c(Ph)
     z = c(Th) * c(Ph) * (c(Ph) ** 2 * zt + inner + (yB + yt) * s(Ph) - zt + Zh)
     return np.array([x, y, z])
+
+
+def world_hold_offset(pose, pose_lock, point) -> np.ndarray:
+    """Ours, the exact six-DOF hold (not the paper's): the deck-frame displacement that puts ``point``
+    (deck frame, m) back at the world position it had under ``pose_lock``: T⁻¹ T_lock p − p, with
+    T = ^IMU T_D (eq. (18), ``imu_to_deck``) now. The paper's terms (24)-(29) carry the IMU's
+    translation into the deck frame but not the lever arm of roll, pitch and yaw about the IMU:
+    a tip 5 m above the deck moves 0.26 m sideways in a 3° roll, and a 3° yaw swings a tip 6 m out
+    by 0.3 m; they stay in the paper's form (tests/test_ninedof_stages.py)."""
+    p = np.ones(4)
+    p[:3] = np.asarray(point, dtype=float)[:3]
+    w = np.asarray(pose_lock, dtype=float) @ p
+    return np.linalg.solve(np.asarray(pose, dtype=float), w)[:3] - p[:3]
+
+
+class PaperWorldTerms:
+    """The paper's world-frame compensation (30)-(32) with its terms (18)-(29); the deck-frame terms
+    (11)-(12), (17) stay on whatever S_WF (our reading of (30)-(32))."""
+
+    name = "paper"
+
+    def __init__(self, base) -> None:
+        self.base = tuple(float(v) for v in base)
+
+    def part(self, switch, dt: float, m, tip, target, payload_z: float) -> np.ndarray:
+        """S_WF (x_WF,lock − x_WF) (3, m) for the measurement ``m`` (its IMU), pass 1's ``tip``."""
+        wf = world_frame_terms(m.imu_pos, (m.roll, m.pitch, m.yaw), self.base, tip)
+        return switch.step(dt, wf, payload_z)
+
+    def deck_weight(self, strength: float) -> float:
+        """The weight of the deck-frame terms at S_WF = ``strength``."""
+        return 1.0
+
+
+class ExactWorldHold:
+    """Ours: the tip target held at its world position of the lock (``world_hold_offset``), blended
+    in by S_WF, the deck-frame terms out by 1 − S_WF (in world frame the payload hangs plumb below a
+    tip that is still in the world, so the deck tilt's offset x_DF and the cable factor z_DF would
+    move it)."""
+
+    name = "exact"
+
+    def __init__(self, base) -> None:
+        self.base = tuple(float(v) for v in base)
+
+    def part(self, switch, dt: float, m, tip, target, payload_z: float) -> np.ndarray:
+        surge, sway, heave = m.imu_pos
+        pose = imu_to_deck(surge, sway, heave, m.roll, m.pitch, m.yaw, self.base)
+        s = switch.advance(dt, pose, payload_z)
+        return s * world_hold_offset(pose, switch.lock, target) if s > 0.0 else np.zeros(3)
+
+    def deck_weight(self, strength: float) -> float:
+        return 1.0 - strength
+
+
+WORLD_TERMS = {"paper": PaperWorldTerms, "exact": ExactWorldHold}
+"""[ninedof] world_terms: the world-frame compensation's form."""

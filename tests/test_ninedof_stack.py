@@ -37,7 +37,7 @@ def cfg9():
 def _kinematic_run(model, cfg, seconds, heave=lambda t: 0.0, mode="off", frame=None, automatic=True, rate=None):
     """Step the stack with q = the last setpoints (q_d of the reference filter's output), sway joints
     hanging plumb; yields (t, stack output, payload in the world's z, the stack)."""
-    n = dict(cfg["ninedof"], automatic_switch=automatic)
+    n = dict(cfg["ninedof"], automatic_switch=automatic, world_terms="paper")
     stack = NineDofStack(model, {**cfg, "ninedof": n}, mode)
     if rate is not None:
         stack.source = type("Const", (), {"rate": staticmethod(rate)})()
@@ -141,6 +141,34 @@ def test_frame_sections_cut_the_run_as_table_2_does():
     assert abs(t2["b"] - rms) < 0.01 and abs(t2["d"] - rms) < 0.01 and abs(t2["f"] - rms) < 0.01
     assert t2["deck_improvement_pct"] > 99.9 and t2["world_improvement_pct"] > 99.9
     assert abs(t2["speed_deck_m_s"] - (0.2 + 0.5 * 0.4) / 4) < 1e-9  # |d1'|, |d2'|, |d3'|, r_w |theta_w'|
+    # Table 3's aggregate over a, c (deck error) and e (world error): all zero here
+    assert t2["active_pooled_m"] < 1e-9 and t2["active_mean_m"] < 1e-9
+    lt = s["lettered"]  # summary.json's "sections"
+    assert [lt[k]["frame"] for k in "abcdef"] == ["deck"] * 3 + ["world"] * 3
+    assert [lt[k]["active"] for k in "abcdef"] == ["deck", "world", "deck"] * 2
+    assert (
+        lt["b"]["average_m"] == t2["b"] and lt["e"]["rmse_m"][2] < 1e-9 and abs(lt["d"]["rmse_m"][2] - 3 * rms) < 0.03
+    )
+    assert lt["a"]["improvement_pct"] > 99.9 and lt["e"]["improvement_pct"] > 99.9 and "improvement_pct" not in lt["b"]
+    assert lt["a"]["t_s"] == s["sections"][0]["t_s"]
+
+
+def test_table3_pools_the_active_sections_by_their_length():
+    """active_pooled_m weighs a section by its ticks (the plain mean of a, c, e does not): deck
+    error 0.1 m on x for 20 s (a) and 0 for 10 s (c), world error 0 in e (10 s)."""
+    from rt_controller.frame_sections import FrameSections
+
+    sec = FrameSections()
+    d = np.zeros(3)
+    qd = np.zeros(9)
+    for k in range(4000):
+        t = k * DT
+        s_wf = 0.0 if t < 20 else 1.0 if t < 30 else 0.0
+        err = np.array([0.1 * (-1) ** k, 0.0, 0.0]) if t < 20 else np.zeros(3)
+        sec.add(t, s_wf, d + err, d, d, qd)
+    t2 = sec.summary()["table2"]
+    assert abs(t2["active_pooled_m"] - 0.1 * math.sqrt(0.5) / 3) < 1e-3, t2
+    assert abs(t2["active_mean_m"] - 0.1 / 3 / 3) < 1e-3, t2
 
 
 def test_the_supervisor_ramps_out_a_compensation_the_crane_cannot_follow(kbc9, cfg9):
@@ -155,3 +183,59 @@ def test_the_supervisor_ramps_out_a_compensation_the_crane_cannot_follow(kbc9, c
     assert min(o.authority for _, o, _, _ in out[-500:]) < 0.5
     comp = [float(np.linalg.norm(o.x_dm[:3] - o.x_d[:3])) for _, o, _, _ in out]
     assert max(comp[-300:]) < 0.5 * max(comp), (max(comp[-300:]), max(comp))  # applied, not only reported
+
+
+def _six_dof_span(model, cfg, motion, world: bool, form: str) -> np.ndarray:
+    """Kinematic crane (as _kinematic_run), ship pose ``motion(t)`` = (surge, sway, heave, roll,
+    pitch, yaw), no operator rate: the payload's world-position span (x, y, z) after 15 s of 40 s."""
+    from rt_controller.world_frame import imu_to_deck
+
+    n = dict(cfg["ninedof"], automatic_switch=False, world_terms=form)
+    stack = NineDofStack(model, {**cfg, "ninedof": n}, "static")
+    stack.source = type("Still", (), {"rate": staticmethod(lambda t: np.zeros(3))})()
+    q = model.initial_q()
+    seen = []
+    for k in range(4000):
+        t = k * DT
+        surge, sway, heave, roll, pitch, yaw = motion(t)
+        m = Measurement(
+            t,
+            q,
+            np.zeros(model.n_dof),
+            model.holding_efforts(q, roll, pitch),
+            roll,
+            pitch,
+            0.0,
+            0.0,
+            yaw=yaw,
+            imu_pos=(surge, sway, heave),
+        )
+        if world and k == 1:
+            stack.switch.request(Frame.WORLD)
+        q = np.array(stack.step(m, DT).q_d, dtype=float)
+        q[model.sway] = model.plumb_sway(q[model.arm], roll, pitch)
+        p = model.feedback(q, roll, pitch)[1]
+        if t > 15.0:
+            seen.append((imu_to_deck(surge, sway, heave, roll, pitch, yaw, (0.0, 0.0, 0.0)) @ np.r_[p, 1.0])[:3])
+    return np.ptp(np.array(seen), axis=0)
+
+
+@pytest.mark.parametrize("component", range(6), ids=["surge", "sway", "heave", "roll", "pitch", "yaw"])
+def test_the_exact_world_hold_keeps_the_payload_still_in_every_ship_motion(kbc9, cfg9, component):
+    """Each of the ship's six motions alone (0.3 m or 3 degrees at 0.1 Hz): world frame with our exact
+    hold (world_terms = "exact") keeps the payload's world position within 10 % of its span in deck
+    frame (at least 3 cm) on every axis the motion moves. The paper's terms (18)-(29) carry the
+    translations only: with roll, pitch and yaw the payload keeps moving (the reading's difference,
+    reported side by side in crane-tables' Table 2)."""
+    amp = (0.3, 0.3, 0.3, math.radians(3), math.radians(3), math.radians(3))[component]
+    motion = lambda t: tuple(amp * math.sin(2 * math.pi * 0.1 * t) if i == component else 0.0 for i in range(6))
+    deck = _six_dof_span(kbc9, cfg9, motion, False, "exact")
+    exact = _six_dof_span(kbc9, cfg9, motion, True, "exact")
+    paper = _six_dof_span(kbc9, cfg9, motion, True, "paper")
+    moved = deck > 0.05
+    assert moved.any(), deck
+    assert np.all(exact[moved] < np.maximum(0.1 * deck[moved], 0.03)), (deck, exact)
+    if component >= 3:  # the rotations' lever arm: the paper's form leaves it
+        assert np.any(paper[moved] > 0.5 * deck[moved]), (deck, paper)
+    else:
+        assert np.all(paper[moved] < np.maximum(0.1 * deck[moved], 0.03)), (deck, paper)

@@ -17,7 +17,7 @@ from rt_controller.models import create_model
 from rt_controller.operator_rate import AutomatedRate, RateLimiter, RateLimits, RecordedRate
 from rt_controller.tip_mapping import TipMapping, TipMappingConfig
 from rt_controller.trajectory_integrator import TrajectoryIntegrator
-from rt_controller.world_frame import world_frame_terms, world_frame_terms_closed
+from rt_controller.world_frame import imu_to_deck, world_frame_terms, world_frame_terms_closed, world_hold_offset
 
 pytestmark = pytest.mark.unit
 
@@ -197,6 +197,23 @@ def test_world_frame_transforms_and_closed_forms_agree():
         assert np.allclose(world_frame_terms(imu_pos, rpy, base, tip), closed)
 
 
+def test_the_exact_hold_puts_the_point_back_where_the_lock_saw_it_in_the_world():
+    """Ours (world_terms = "exact"): T(t) (p + offset) = T_lock p for any two six-DOF poses (eq. (18)'s
+    ^IMU T_D), zero at the lock's own pose, and for a pure heave h it is −h on z."""
+    rng = np.random.default_rng(4)
+    base = (0.5, -2.0, 1.0)
+    p = np.array([6.2, 0.3, 4.9])
+    for _ in range(20):
+        a = imu_to_deck(*rng.normal(0, 1, 3), *rng.normal(0, 0.08, 3), base)
+        b = imu_to_deck(*rng.normal(0, 1, 3), *rng.normal(0, 0.08, 3), base)
+        off = world_hold_offset(b, a, p)
+        assert np.allclose((b @ np.r_[p + off, 1.0])[:3], (a @ np.r_[p, 1.0])[:3], atol=1e-12)
+        assert np.allclose(world_hold_offset(a, a, p), 0.0, atol=1e-12)
+    level = imu_to_deck(0, 0, 0, 0, 0, 0, base)
+    heaved = imu_to_deck(0, 0, 0.7, 0, 0, 0, base)
+    assert np.allclose(world_hold_offset(heaved, level, p), [0.0, 0.0, -0.7], atol=1e-12)
+
+
 def test_world_frame_on_a_level_ship_at_rest():
     base, heave = np.array([-1.2, 3.4, 0.8]), 0.7
     for tip in ([6.2, 0.0, 4.9], [3.0, -2.0, 1.0]):
@@ -271,3 +288,146 @@ def test_the_offsets_remove_a_steady_push():
         dfc.step(DT, 0.0, 0.0, 3.77, e)
         err.append(np.linalg.norm(e))
     assert err[-1] < 0.01 * err[0]
+
+
+def test_the_error_low_pass_keeps_the_push_and_drops_the_swing():
+    """Ours, [ninedof] upsilon_error_lowpass_s (default 0, the paper's raw error): through a 10 s
+    low-pass Υ still removes a steady push (within 1 % in 120 s), and a swing of 0.2 m at the
+    pendulum's 0.26 Hz makes it swing (peak to peak, after a minute) less than a tenth as much as the
+    raw law does."""
+    lp = DeckFrameCompensation(DeckFrameConfig(rho_per_s=0.0, error_lowpass_s=10.0))
+    push, err = np.array([0.05, -0.05]), []
+    for _ in range(12000):
+        e = push + lp.upsilon
+        lp.step(DT, 0.0, 0.0, 3.77, e)
+        err.append(np.linalg.norm(e))
+    assert err[-1] < 0.01 * err[0]
+    raw = DeckFrameCompensation(DeckFrameConfig(rho_per_s=0.0))
+    lp = DeckFrameCompensation(DeckFrameConfig(rho_per_s=0.0, error_lowpass_s=10.0))
+    seen: dict[str, list[float]] = {"raw": [], "lp": []}
+    for k in range(8000):  # 80 s of swing about the target
+        e = 0.2 * math.sin(2 * math.pi * 0.26 * k * DT) * np.ones(2)
+        raw.step(DT, 0.0, 0.0, 3.77, e)
+        lp.step(DT, 0.0, 0.0, 3.77, e)
+        if k >= 6000:
+            seen["raw"].append(float(raw.upsilon[0]))
+            seen["lp"].append(float(lp.upsilon[0]))
+    ptp = {k: float(np.ptp(v)) for k, v in seen.items()}
+    assert ptp["lp"] < 0.1 * ptp["raw"], ptp
+
+
+def _app_d(model, q):
+    """The 9-DOF paper's App. D inverse gradients, eqs. (56)-(65) (Jib) and (66)-(75) (Extension), as
+    printed, at the arm setpoints q[:4] = [θ0, d1, d2, d3]; θ1(d1), θ2(d2), θ5 from App. B (the model's
+    derived angles), ∂θ1/∂d1 and ∂θ2/∂d2 (which App. D uses but does not give) by central differences."""
+    g = model.p.geometry
+    l1, l2, l4, r2 = g["l1"], g["l2"], g["l4"], g["r_2"]
+    full = model.initial_q()
+    full[:4] = q[:4]
+    d = model.derived(full)
+    t0, d3 = float(q[0]), float(q[3])
+    t1, t2, t5 = d["theta1"], d["theta2"], d["theta5"]
+    h = 1e-6
+
+    def dtheta(i, name):
+        a, b = full.copy(), full.copy()
+        a[i] += h
+        b[i] -= h
+        return (model.derived(a)[name] - model.derived(b)[name]) / (2 * h)
+
+    dt1, dt2 = dtheta(1, "theta1"), dtheta(2, "theta2")
+    s, c = math.sin, math.cos
+    A = r2 * s(t5) + d3 + l2  # r2 s(θ5) + d3 + l2
+    B = r2 * c(t5) + l4  # r2 c(θ5) + l4
+    R = (A * c(t2) + B * s(t2) + l1) * c(t1) - (-B * c(t2) + A * s(t2)) * s(t1)  # (57)-(58)'s denominator
+    den = (s(t2) * A - B * c(t2)) * l1  # (60)-(65)'s, without ∂θ/∂d
+    n2 = (c(t1) * B - A * s(t1)) * s(t2) + (B * s(t1) + c(t1) * A) * c(t2)  # (60)-(62)'s bracket
+    n23 = ((-A) * c(t1) - B * s(t1)) * s(t2) - ((-B) * c(t1) + s(t1) * A) * c(t2)  # (62)
+    n3 = n2 + c(t1) * l1  # (63)-(64)
+    n33 = (A * c(t1) + B * s(t1)) * s(t2) + ((-B) * c(t1) + s(t1) * A) * c(t2) + s(t1) * l1  # (65)
+    GJ = np.array(
+        [
+            [-s(t0) / R, c(t0) / R, 0.0],  # (57)-(59)
+            [c(t0) * n2 / (den * dt1), s(t0) * n2 / (den * dt1), n23 / (den * dt1)],  # (60)-(62)
+            [-c(t0) * n3 / (den * dt2), -s(t0) * n3 / (den * dt2), n33 / (den * dt2)],  # (63)-(65)
+        ]
+    )
+    E = A + l1 * c(t2)  # (70)-(75)'s denominator r2 s(θ5) + l1 c(θ2) + d3 + l2
+    k = c(t2) * s(t1) + s(t2) * c(t1)
+    num3 = (A * c(t2) + B * s(t2) + l1) * c(t1) - ((-B) * c(t2) + s(t2) * A) * s(t1)  # (73)-(74)
+    n_e33 = ((-A) * s(t1) + c(t1) * B) * c(t2) + ((-B) * s(t2) - l1) * s(t1) - s(t2) * c(t1) * A  # (75)
+    GE = np.array(
+        [
+            GJ[0],  # (67)-(69)
+            [-k * c(t0) / (E * dt1), -k * s(t0) / (E * dt1), (-c(t2) * c(t1) + s(t2) * s(t1)) / (E * dt1)],  # (70)-(72)
+            [c(t0) * num3 / E, s(t0) * num3 / E, n_e33 / E],  # (73)-(75)
+        ]
+    )
+    return GJ, GE
+
+
+def test_app_d_against_the_exact_inverse(kbc9):
+    """App. D's printed inverse gradients (56)-(75) (transcribed in _app_d) against the exact
+    inverse, over 100 random arm configurations within the strokes. The tip in App. D's terms,
+    x = R c(θ0), y = R s(θ0), z = l0 − (u s(θ1) + v c(θ1)) with R = u c(θ1) − v s(θ1), u = A c(θ2) +
+    B s(θ2) + l1, v = A s(θ2) − B c(θ2), A = r2 s(θ5) + d3 + l2, B = r2 c(θ5) + l4 (its (57)-(58)
+    denominator is R), is our compiled tip to 1e-12. App. D is exactly (1e-6, central differences)
+    the inverse of that tip's Jacobian with θ5 held constant; but θ5 moves with d1 and d2 (App. B:
+    ∂θ5/∂d1 = −∂θ1/∂d1, ∂θ5/∂d2 = −∂θ2/∂d2), so App. D's d1 and d2 rows differ from the true
+    inverse (of the Jacobian the optimizer uses), by more than 5 % of the largest entry in the
+    worst configurations; the slew row (57)-(59) is exact."""
+    g = kbc9.p.geometry
+    l0, l1, l2, l4, r2 = g["l0"], g["l1"], g["l2"], g["l4"], g["r_2"]
+    sin, cos = math.sin, math.cos
+
+    def tip(t0, t1, t2, t5, d3):
+        a, b = r2 * sin(t5) + d3 + l2, r2 * cos(t5) + l4
+        u, v = a * cos(t2) + b * sin(t2) + l1, a * sin(t2) - b * cos(t2)
+        r = u * cos(t1) - v * sin(t1)
+        return np.array([r * cos(t0), r * sin(t0), l0 - (u * sin(t1) + v * cos(t1))])
+
+    rng = np.random.default_rng(18)
+    st = kbc9.strokes
+    h = 1e-6
+    frozen_err, exact_err, slew_err, tip_err = 0.0, 0.0, 0.0, 0.0
+    for _ in range(100):
+        q = np.array(
+            [
+                rng.uniform(-math.pi, math.pi),
+                rng.uniform(st["d1"][0] + 0.05, st["d1"][1] - 0.05),
+                rng.uniform(st["d2"][0] + 0.05, st["d2"][1] - 0.05),
+                rng.uniform(st["d3"][0], st["d3"][1]),
+            ]
+        )
+        full = kbc9.initial_q()
+        full[:4] = q
+        d = kbc9.derived(full)
+        ang = (q[0], d["theta1"], d["theta2"], d["theta5"], q[3])
+        x, J, _ = kbc9.tip_jacobian(q)
+        tip_err = max(tip_err, float(np.abs(tip(*ang) - np.asarray(x)).max()))
+
+        def rate(i, name):
+            a, b = full.copy(), full.copy()
+            a[i] += h
+            b[i] -= h
+            return (kbc9.derived(a)[name] - kbc9.derived(b)[name]) / (2 * h)
+
+        # θ5 held: d1 moves θ1 only, d2 moves θ2 only
+        steps = [(1, 0, 0, 0, 0), (0, rate(1, "theta1"), 0, 0, 0), (0, 0, rate(2, "theta2"), 0, 0), (0, 0, 0, 0, 1)]
+        cols = [
+            (tip(*(a + h * k for a, k in zip(ang, st_))) - tip(*(a - h * k for a, k in zip(ang, st_)))) / (2 * h)
+            for st_ in steps
+        ]
+        Jf = np.array(cols).T
+        J = np.asarray(J, dtype=float)
+        GJ, GE = _app_d(kbc9, q)
+        for G, cols_ in ((GJ, [0, 1, 2]), (GE, [0, 1, 3])):
+            scale = np.abs(G).max()
+            frozen_err = max(frozen_err, float(np.abs(G - np.linalg.inv(Jf[:, cols_])).max() / scale))
+            true_inv = np.linalg.inv(J[:, cols_])
+            exact_err = max(exact_err, float(np.abs(G - true_inv).max() / scale))
+            slew_err = max(slew_err, float(np.abs(G[0] - true_inv[0]).max() / scale))
+    assert tip_err < 1e-12, tip_err
+    assert frozen_err < 1e-6, frozen_err  # the transcription, and what App. D computes
+    assert slew_err < 1e-9, slew_err
+    assert exact_err > 0.05, exact_err  # ∂θ5/∂d1, ∂θ5/∂d2 neglected (design-notes §14)

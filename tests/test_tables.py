@@ -1,5 +1,6 @@
-"""crane-tables --quick (issue 14): the 7-DOF paper's headline, Table 5 and Table 6 on the campaign
-engine, each with the paper's modifier settings and ours beside the paper's printed numbers."""
+"""crane-tables --quick: the 7-DOF paper's headline, Table 5 and Table 6 (issue 14) and the 9-DOF
+paper's Tables 2-4 (issue 18) on the campaign engine, each with the paper's settings and ours beside
+the paper's printed numbers."""
 
 from __future__ import annotations
 
@@ -21,7 +22,8 @@ def test_quick_tables_end_to_end(tmp_path):
     +3453%); Table 6 ours 79% ideal and 79% with errors."""
     out = tmp_path / "tables"
     r = subprocess.run(
-        [sys.executable, "-m", "campaigns.tables", "--quick", "--out", str(out), "--quiet", "--workers", "2"],
+        [sys.executable, "-m", "campaigns.tables", "--quick", "--only", "headline,table5,table6"]
+        + ["--out", str(out), "--quiet", "--workers", "2"],
         capture_output=True,
         text=True,
         timeout=900,
@@ -42,3 +44,42 @@ def test_quick_tables_end_to_end(tmp_path):
     assert len(t5) == 2 and all(abs(float(c["change"])) <= 0.25 for c in t5), t5  # paper: +6% / +56%
     t6 = [c for c in ours if c["table"] == "table6"]
     assert len(t6) == 2 and all(float(c["reduction_xy"]) >= 0.6 for c in t6), t6
+
+
+def test_quick_ninedof_tables_end_to_end(tmp_path):
+    """crane-tables --quick --only kbc9-table2,kbc9-table3,kbc9-table4 (issue 18): 7 runs of the 9-DOF
+    automated run (130 s; mujoco, seed 6): Table 2 with the paper's settings, ours, ours with the
+    exact world hold, and compensation off; Tables 3-4's heavy payload in wind, self-tuning on and
+    frozen, double and single pendulum. Measured on seed 6 (seeds 7, 8 the same directions, the
+    closing note of stop 27): ours a/c/e improvement 80/55/60%, active RMSE 0.250 m against 0.404 m
+    off; the paper's reading (ξ, Υ adapting in world frame too) doubles e's world error (0.58 m)."""
+    out = tmp_path / "tables9"
+    r = subprocess.run(
+        [sys.executable, "-m", "campaigns.tables", "--quick", "--only", "kbc9-table2,kbc9-table3,kbc9-table4"]
+        + ["--out", str(out), "--quiet", "--workers", "2"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    ledger = json.loads((out / "ledger.json").read_text())
+    assert ledger["runs"] == 7 and ledger["failed"] == 0, ledger
+    report = (out / "report.md").read_text()
+    for printed in ("98.73%", "92.70%", "0.0546", "+0.04%", "-16.84%", "0.38%", "0.1365"):  # the paper's, beside ours
+        assert printed in report, printed
+    cells = list(csv.DictReader(open(out / "tables.csv")))
+    t2 = {(c["variant"], c["section"]): c for c in cells if c["table"] == "kbc9-table2"}
+    num = lambda v, s, k: float(t2[(v, s)][k])
+    for s in "ac":
+        assert num("ours", s, "improvement_pct") >= 40.0, t2[("ours", s)]
+    assert num("ours", "e", "improvement_pct") >= 30.0, t2[("ours", "e")]
+    # adapting ξ and Υ in world frame (the paper as we read it) lets section e's world error grow
+    assert num("ours", "e", "average") < 0.8 * num("paper", "e", "average"), (t2[("ours", "e")], t2[("paper", "e")])
+    # compensation on beats off where its mode is the right one (e: world error; a: deck error within 15 %)
+    assert num("ours", "e", "average") < 0.8 * num("ours", "e", "off_average"), t2[("ours", "e")]
+    assert num("ours", "a", "average") < 1.15 * num("ours", "a", "off_average"), t2[("ours", "a")]
+    t3 = [c for c in cells if c["table"] == "kbc9-table3" and c["variant"] == "ours"]
+    wind = next(c for c in t3 if c["tuning"] == "selftune" and c["wind"] == "True")
+    assert abs(float(wind["improvement_pct"])) <= 25.0 and wind["end_stop_reached"] == "False", wind
+    t4 = [c for c in cells if c["table"] == "kbc9-table4" and c["variant"] == "ours"]
+    assert len(t4) == 1 and float(t4[0]["difference_pct"]) <= 10.0, t4
