@@ -113,6 +113,7 @@ _MODELS: dict = {}
 
 def run_item(item: dict) -> dict:
     """Run one item (a RunItem's JSON) in this process; never raises: failures are outcomes."""
+    from rt_controller.config import load_scenario_control
     from rt_controller.models import create_model
     from runner import RunSpec, run_lockstep
 
@@ -120,9 +121,10 @@ def run_item(item: dict) -> dict:
     try:
         names = {f.name for f in fields(RunSpec)}
         spec = RunSpec(**{k: v for k, v in item["spec"].items() if k in names})
-        key = (spec.model, str(spec.crane_file))
+        told = load_scenario_control(spec.scenario, spec.scenario_overrides).payload_mass_kg
+        key = (spec.model, str(spec.crane_file), told)
         if key not in _MODELS:
-            _MODELS[key] = create_model(spec.model, spec.crane_file, dynamics="compiled")
+            _MODELS[key] = create_model(spec.model, spec.crane_file, dynamics="compiled", payload_mass_kg=told)
         r = run_lockstep(spec, model=_MODELS[key])
         return {"ok": True, "summary": r.to_summary(), "wall_s": time.monotonic() - t0}
     except Exception as exc:  # a run that fails is reported, not fatal

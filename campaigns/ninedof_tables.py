@@ -13,6 +13,10 @@ on the campaign engine, beside the paper's printed numbers.
   kbc9-table4  with wind: the double pendulum against the single one (the hook's joint locked,
                [plant] lock_hook) for each of self-tuning on / frozen x heavy / light.
 
+The controller's model is told the payload's mass (scenario [controller] payload_mass_kg, as a
+load cell would): with the crane file's 1770 kg against a 450 kg payload the automated run diverged
+on every seed (docs/design-notes.md §14).
+
 Table 3's aggregate: its 0.0546 m is not the plain mean of Table 2's a, c, e (0.0419 m); we pool the
 ticks of a, c and e (rt_controller/frame_sections.py ``active_pooled_m``) and report the plain mean
 (``active_mean_m``) beside it. Every cell is a mean over sea seeds; a change against the control case
@@ -90,7 +94,8 @@ def _item(seed: int, engine: str, tuning: str, wind: bool, payload: str, single:
         model="kbc9",
         modifier=tuning,
         engine=engine,
-        scenario_overrides={"plant": plant},
+        # the controller is told the load (a load cell): its model holding 1770 kg, the light payload diverged
+        scenario_overrides={"plant": plant, "controller": {"payload_mass_kg": PAYLOAD_KG[payload]}},
         controller_overrides={} if tuning == "off" else VARIANTS[variant],
     )
     labels = {

@@ -85,6 +85,8 @@ SCENARIO: dict[str, Any] = {
         "modifier": Optional(("enum", ("off", "static", "selftune")), None),
         # optional: the stack of this scenario ("7dof", "9dof": rt_controller/stacks.py); None: the config's
         "stack": Optional(("enum", ("7dof", "9dof")), None),
+        # optional: the payload mass (kg) the controller's model holds (a load cell, the lift plan); None: the crane's
+        "payload_mass_kg": Optional("float", None),
     },
 }
 """configs/scenarios/*.toml: [plant] is read by the plant only, [controller] by the controller only."""

@@ -135,6 +135,7 @@ def options(a: argparse.Namespace, hooks: list[TickHook] | None = None) -> RunOp
         command_timeout_s=a.command_timeout,
         controller_config=a.config,
         model=a.model,
+        payload_mass_kg=sc.payload_mass_kg,
         state_port=a.state_port,
         command_addr=a.command_addr,
         announce_state_port=a.announce_state_port,

@@ -269,6 +269,7 @@ class ScenarioControl:
     trajectory_scale: float
     modifier: str | None = None  # None: the controller config's [modifier] mode
     stack: str | None = None  # None: the controller config's [stack] kind (rt_controller/stacks.py)
+    payload_mass_kg: float | None = None  # the load the controller's model holds; None: the crane file's
 
 
 def load_scenario_control(name: str, overrides: dict | None = None) -> ScenarioControl:
@@ -279,6 +280,8 @@ def load_scenario_control(name: str, overrides: dict | None = None) -> ScenarioC
     meta, c = tbl["meta"], tbl["controller"]
     if meta["duration_s"] <= 0:
         raise fail(path, "meta", "duration_s", f"must be > 0, got {meta['duration_s']}")
+    if c["payload_mass_kg"] is not None and not c["payload_mass_kg"] > 0:
+        raise fail(path, "controller", "payload_mass_kg", f"must be > 0 kg, got {c['payload_mass_kg']}")
     return ScenarioControl(
         meta["name"],
         str(path),
@@ -288,4 +291,5 @@ def load_scenario_control(name: str, overrides: dict | None = None) -> ScenarioC
         c["trajectory_scale"],
         c["modifier"],
         c["stack"],
+        c["payload_mass_kg"],
     )

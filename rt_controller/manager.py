@@ -70,6 +70,7 @@ class RunOptions:
     command_timeout_s: float | None = None  # default 3 control periods, NRT 1 s
     controller_config: Path | None = None  # configs/controller.toml unless given
     model: str = "kbc7"  # crane model (rt_controller.models.MODELS)
+    payload_mass_kg: float | None = None  # the scenario's [controller] payload_mass_kg (None: the crane file's)
     state_port: int = 0  # bind our STATE socket here (0: any)
     command_addr: tuple[str, int] | None = None  # send COMMANDs here instead of ACCEPT's data port (a proxy)
     announce_state_port: int | None = None  # tell the plant to send STATE here (a proxy) instead of state_port
@@ -120,7 +121,7 @@ class ControllerManager:
         self.opt = opt
         self.cfg = with_stack(load_controller_config(opt.controller_config, model=opt.model), opt.stack)
         self.loop_cfg = self.cfg["loop"]
-        self.model = model or create_model(opt.model, dynamics="compiled")
+        self.model = model or create_model(opt.model, dynamics="compiled", payload_mass_kg=opt.payload_mass_kg)
         self.controller = AntiSwayController(self.model, self.cfg, opt.modifier, opt.trajectory_scale)
         self.controller.set_paced(opt.mode != "nrt")  # NRT: the plant waits for each command (no loop delay)
         self.period = 1.0 / opt.rate_hz

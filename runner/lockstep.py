@@ -139,7 +139,13 @@ def _run(spec: RunSpec, model: CraneModel | None, progress: Callable[[float, flo
     plant_sc = load_plant_scenario(spec.scenario, spec.scenario_overrides)
     cfg = load_controller_config(spec.controller_config, spec.controller_overrides, model=spec.model)
     cfg = with_stack(cfg, sc.stack)
-    model = model or create_model(spec.model, spec.crane_file, dynamics="compiled")
+    if model is None:
+        model = create_model(spec.model, spec.crane_file, dynamics="compiled", payload_mass_kg=sc.payload_mass_kg)
+    elif sc.payload_mass_kg is not None and model.params.masses["payload"] != sc.payload_mass_kg:
+        raise ValueError(
+            f"the model given holds a {model.params.masses['payload']} kg payload, the scenario's "
+            f"[controller] payload_mass_kg {sc.payload_mass_kg} kg"
+        )
     duration = spec.duration_s if spec.duration_s is not None else sc.duration_s
     period = 1.0 / spec.rate_hz
 

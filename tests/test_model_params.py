@@ -68,3 +68,36 @@ def test_missing_file_and_bad_toml(tmp_path):
         load_crane(tmp_path / "nope.toml")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_crane(write(tmp_path, "[geometry\nl0 = 1"))
+
+
+def test_the_controller_can_be_told_the_payload():
+    """A scenario's [controller] payload_mass_kg builds the controller's model with that payload (a
+    load cell's reading; the 9-DOF automated run diverged on a 450 kg payload against the model's
+    1770 kg): the mass replaced, the winch's holding torque scaled with the hanging weight, a bad
+    value named, and the lockstep runner refusing a model that holds another load."""
+    import numpy as np
+
+    from rt_controller.config import load_scenario_control
+    from rt_controller.models import create_model
+    from runner import RunSpec, run_lockstep
+
+    heavy = create_model("kbc7", None, dynamics="interpreted")
+    light = create_model("kbc7", None, dynamics="interpreted", payload_mass_kg=450.0)
+    assert heavy.params.masses["payload"] == 1770.0 and light.params.masses["payload"] == 450.0
+    q = heavy.initial_q()
+    winch = heavy.n_act - 1
+    tw_h, tw_l = heavy.holding_efforts(q)[winch], light.holding_efforts(q)[winch]
+    r_w, g = heavy.winch_radius, heavy.gravity
+    assert abs(abs(tw_h - tw_l) - (1770.0 - 450.0) * g * r_w) < 0.02 * abs(tw_h - tw_l), (tw_h, tw_l)
+    assert not np.allclose(heavy.holding_efforts(q)[:winch], light.holding_efforts(q)[:winch])
+    with pytest.raises(ValueError, match="payload mass: expected > 0"):
+        create_model("kbc7", None, dynamics="interpreted", payload_mass_kg=0.0)
+    assert load_scenario_control("kbc9-wind-light").payload_mass_kg == 450.0
+    assert load_scenario_control("kbc9-automated").payload_mass_kg is None
+    with pytest.raises(ConfigError, match=r"kbc9-automated\.toml.*controller.*payload_mass_kg.*> 0"):
+        load_scenario_control("kbc9-automated", {"controller": {"payload_mass_kg": -3.0}})
+    spec = RunSpec(
+        scenario="level-hold", duration_s=0.05, scenario_overrides={"controller": {"payload_mass_kg": 450.0}}
+    )
+    with pytest.raises(ValueError, match="holds a 1770.0 kg payload"):
+        run_lockstep(spec, model=heavy)

@@ -15,7 +15,7 @@ import numpy as np
 from ..base import CraneModel
 from . import kinematics as kin
 from .dynamics import KBC7, Chain, Dynamics, cached_library, generalized_forces
-from .params import CraneParams, load_crane
+from .params import CraneParams, load_crane, with_payload_mass
 
 
 class Kbc7Model(CraneModel):
@@ -40,9 +40,10 @@ class Kbc7Model(CraneModel):
         self.compiled = self.dyn.compiled
 
     @classmethod
-    def from_config(cls, path: str | Path | None = None, **kw) -> Kbc7Model:
-        """From a crane file (default: the packaged crane/kbc7.toml, or an override)."""
-        return cls(load_crane(path), **kw)
+    def from_config(cls, path: str | Path | None = None, payload_mass_kg: float | None = None, **kw) -> Kbc7Model:
+        """From a crane file (default: the packaged crane/kbc7.toml, or an override); ``payload_mass_kg``
+        replaces the file's payload mass (None: the file's)."""
+        return cls(with_payload_mass(load_crane(path), payload_mass_kg), **kw)
 
     # ------------------------------------------------------------- parameters
     @property

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -158,3 +158,13 @@ def default_config_path() -> Path:
 
 def inertia_matrix(p: CraneParams, body: str) -> np.ndarray:
     return np.diag(p.inertias[body])
+
+
+def with_payload_mass(params: CraneParams, payload_mass_kg: float | None) -> CraneParams:
+    """``params`` with the payload's mass replaced (None: unchanged): the load a controller is told
+    (a load cell, the lift plan). Raises ValueError unless it is > 0."""
+    if payload_mass_kg is None:
+        return params
+    if not payload_mass_kg > 0:
+        raise ValueError(f"payload mass: expected > 0 kg, got {payload_mass_kg}")
+    return replace(params, masses={**params.masses, "payload": float(payload_mass_kg)})

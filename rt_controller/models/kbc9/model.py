@@ -15,7 +15,7 @@ import numpy as np
 
 from ..kbc7 import kinematics as k7
 from ..kbc7.model import Kbc7Model
-from ..kbc7.params import CraneParams
+from ..kbc7.params import CraneParams, with_payload_mass
 from . import dynamics as dy
 from . import kinematics as kin
 from .params import load_crane9
@@ -35,9 +35,10 @@ class Kbc9Model(Kbc7Model):
         self.payload_below_hook = params.l11
 
     @classmethod
-    def from_config(cls, path: str | Path | None = None, **kw) -> Kbc9Model:
-        """From a crane file (default: the packaged crane/kbc9.toml, or an override)."""
-        return cls(load_crane9(path), **kw)
+    def from_config(cls, path: str | Path | None = None, payload_mass_kg: float | None = None, **kw) -> Kbc9Model:
+        """From a crane file (default: the packaged crane/kbc9.toml, or an override); ``payload_mass_kg``
+        replaces the file's payload mass (None: the file's)."""
+        return cls(with_payload_mass(load_crane9(path), payload_mass_kg), **kw)
 
     # ------------------------------------------------------------- kinematics
     def derived(self, q, roll=0.0, pitch=0.0) -> dict:
