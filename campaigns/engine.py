@@ -46,6 +46,7 @@ METRICS = (
     "rmse_z",
     "rmse_l",
     "rmse_xy",
+    "active_rmse",
     "end_stop_reached",
     "end_stop_margin_m",
     "saturated_max_s",
@@ -152,6 +153,8 @@ def metrics(outcome: dict) -> dict[str, Any]:
         "rmse_z": r["z"],
         "rmse_l": r["l"],
         "rmse_xy": xy,
+        # 9-DOF stack: the pooled RMSE of the sections in the right compensation mode (Table 3's)
+        "active_rmse": s.get("frame_sections", {}).get("table2", {}).get("active_pooled_m"),
         "end_stop_reached": env.get("end_stop_reached"),
         "end_stop_margin_m": min(margins) if margins else None,
         "saturated_max_s": env.get("saturated_max_s"),

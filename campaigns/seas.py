@@ -29,7 +29,7 @@ from kbc_config import ConfigError, Optional, check_table, cli, read_toml, resol
 from rt_controller.config import load_controller_config
 
 from .engine import execute
-from .spec import RunItem, base_spec
+from .spec import RunItem, base_spec, set_path
 from .stats import paired_reduction
 
 SATURATION_LIMIT_S = 1.0
@@ -74,7 +74,15 @@ class Family:
     seas: list[Sea]
     quick: dict
     variants: dict[str, dict]
+    model: str = "kbc7"  # the crane model of every run (rt_controller.models.MODELS)
+    metric: str = "rmse_xy"  # what "no worse than off" compares (campaigns/engine.py METRICS)
+    mounting_path: str = ""  # where the controller is told the crane's mounting ("": it needs not)
 
+
+METRIC_TEXT = {
+    "rmse_xy": "the x/y-average payload RMSE",
+    "active_rmse": "the pooled RMSE of the sections whose compensation mode is the right one (9-DOF Table 3's)",
+}
 
 FAMILY_SCHEMA = {
     "family": {
@@ -84,10 +92,20 @@ FAMILY_SCHEMA = {
         "seeds": ("list", "int"),
         "trajectories": ("list", "str"),
         "modifiers": ("list", ("enum", ("off", "static", "selftune"))),
+        "model": Optional(("enum", ("kbc7", "kbc9")), "kbc7"),
+        "metric": Optional(("enum", tuple(METRIC_TEXT)), "rmse_xy"),
+        # a controller.<section>.<key> path that gets each sea's mounting [x_B, y_B, z_B] ("": none)
+        "mounting_path": Optional("str", ""),
     },
     "mountings": Optional({}, {}),
     "quick": Optional(
-        {"seas": ("list", "str"), "seeds": ("list", "int"), "trajectories": ("list", "str"), "duration_s": "float"}, {}
+        {
+            "seas": ("list", "str"),
+            "seeds": ("list", "int"),
+            "trajectories": ("list", "str"),
+            "duration_s": Optional("float", None),  # None: the trajectory's own
+        },
+        {},
     ),
     "seas": (
         "tables",
@@ -117,6 +135,7 @@ def load_family(path: str | Path | None = None) -> Family:
     if not isinstance(variants, dict) or not all(isinstance(v, dict) for v in variants.values()):
         raise ConfigError(f"{path}: [variants]: expected tables of controller.toml overrides")
     fam = t["family"]
+    fam_model = fam["model"]
     seas = []
     for i, s in enumerate(t["seas"]):
         where = f"[[seas]] #{i + 1}"
@@ -147,7 +166,7 @@ def load_family(path: str | Path | None = None) -> Family:
         raise ConfigError(f"{path}: [quick] seas: {sorted(unknown)[0]!r} is not a sea of the family")
     for name in variants:
         try:
-            load_controller_config(None, variants[name])
+            load_controller_config(None, variants[name], model=fam_model)
         except ConfigError as exc:
             raise ConfigError(f"{path}: [variants.{name}]: {exc}") from None
     return Family(
@@ -161,6 +180,9 @@ def load_family(path: str | Path | None = None) -> Family:
         seas,
         quick,
         variants,
+        fam["model"],
+        fam["metric"],
+        fam["mounting_path"],
     )
 
 
@@ -191,10 +213,13 @@ def items(
                         modifier=mod,
                         engine=engine or fam.engine,
                         duration_s=dur,
+                        model=fam.model,
                         scenario_overrides={"plant": {"ship": fam.ship, "ship_seed": seed}},
                         ship_overrides=sea.ship_overrides(seed),
-                        controller_overrides=fam.variants[variant],
+                        controller_overrides=json.loads(json.dumps(fam.variants[variant])),
                     )
+                    if fam.mounting_path:
+                        set_path(spec, fam.mounting_path, list(sea.mounting_m))
                     out.append(
                         RunItem(
                             {"sea": sea.id, "trajectory": traj, "seed": seed, "modifier": mod, "variant": variant}, spec
@@ -217,8 +242,9 @@ def summarise(rows: list[dict], fam: Family) -> list[dict]:
                 continue
             seeds = sorted(s for s in ref if any(x["labels"]["seed"] == s for x in rs))
             tm = {r["labels"]["seed"]: r["metrics"] for r in rs}
-            a = [ref[s]["rmse_xy"] if ref[s]["rmse_xy"] is not None else math.nan for s in seeds]
-            b = [tm[s]["rmse_xy"] if tm[s]["rmse_xy"] is not None else math.nan for s in seeds]
+            k = fam.metric
+            a = [ref[s][k] if ref[s][k] is not None else math.nan for s in seeds]
+            b = [tm[s][k] if tm[s][k] is not None else math.nan for s in seeds]
             p = paired_reduction(a, b)
             failed = [s for s in seeds if tm[s]["error"] or ref[s]["error"]]
             stop = any(bool(tm[s]["end_stop_reached"]) for s in seeds)
@@ -238,8 +264,9 @@ def summarise(rows: list[dict], fam: Family) -> list[dict]:
                     "trajectory": traj,
                     "modifier": mod,
                     "seeds": len(seeds),
-                    "off_rmse_xy": p.reference,
-                    "rmse_xy": p.treatment,
+                    "metric": fam.metric,
+                    "off_rmse": p.reference,
+                    "rmse": p.treatment,
                     "reduction": p.reduction,
                     "ci_low": p.ci_low,
                     "ci_high": p.ci_high,
@@ -268,7 +295,7 @@ def write_report(out: Path, summary: list[dict], fam: Family, variant: str, quic
         f"{len({r['sea'] for r in summary})} seas x {len({r['trajectory'] for r in summary})} trajectories, "
         f"seeds per cell: {max((r['seeds'] for r in summary), default=0)}; engine {fam.engine}; "
         f"git {ledger.get('git', {}).get('rev', '?')}{' (dirty)' if ledger.get('git', {}).get('dirty') else ''}.",
-        "Reduction = 1 - RMSE/RMSE(off) of the x/y-average payload RMSE, mean over seeds; interval: paired "
+        f"Reduction = 1 - RMSE/RMSE(off) of {METRIC_TEXT[fam.metric]}, mean over seeds; interval: paired "
         "bootstrap over seeds (95%). Promise: reduction >= 0, no end stop reached, no actuator saturated "
         f"> {SATURATION_LIMIT_S:g} s at a time (docs/design-notes.md §7).",
         "",
@@ -299,8 +326,8 @@ def write_report(out: Path, summary: list[dict], fam: Family, variant: str, quic
             else "n/a"
         )
         lines.append(
-            f"| {r['sea']} | {r['trajectory'].split('-')[0]} | {r['modifier']} | {r['off_rmse_xy']:.4f} | "
-            f"{r['rmse_xy']:.4f} | {ci} | {'yes' if r['end_stop'] else 'no'}"
+            f"| {r['sea']} | {r['trajectory'].split('-')[0]} | {r['modifier']} | {r['off_rmse']:.4f} | "
+            f"{r['rmse']:.4f} | {ci} | {'yes' if r['end_stop'] else 'no'}"
             f"{' (off too)' if r['off_end_stop'] else ''} | {r['saturated_max_s']:.2f} | "
             f"{r['supervisor_transitions']} | {'holds' if r['promise_holds'] else '**broken**'} |"
         )
@@ -336,7 +363,7 @@ def _plot(out: Path, summary: list[dict]) -> None:
     ax.axhline(0, color="k", lw=0.8)
     ax.set_xticks(x + w * (len(mods) - 1) / 2)
     ax.set_xticklabels([f"{s} {t.split('-')[0]}" for s, t in cells], rotation=75, ha="right", fontsize=7)
-    ax.set_ylabel("x/y RMSE reduction vs off (%)")
+    ax.set_ylabel("RMSE reduction vs off (%)")
     ax.set_title("anti-sway on the family of seas (worst first; 95% paired bootstrap over seeds)")
     ax.legend()
     fig.tight_layout()

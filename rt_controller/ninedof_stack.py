@@ -27,6 +27,10 @@ module only chains them. Readings of the chain, written once here:
   scales the compensation x_dm − tip target (and z_DF − 1) by its authority, down to none; FROZEN
   freezes ξ and Υ. The world-frame part counts as compensation (it moves the tip by the ship's
   motion), not as the "modification" alarm's, which watches x_DF, y_DF only.
+- Ours: ξ and Υ adapt only while S_WF = 0 (``[ninedof] adapt_frames = "deck"``; "all" the paper as
+  we read it): their laws read the deck-frame error, which world frame lets grow by design.
+- The world-frame part comes from ``[ninedof] world_terms`` (world_frame.py WORLD_TERMS): the paper's
+  terms (18)-(29), or ours, the exact hold of the tip's world position.
 The Smith predictor (7-DOF stack) is shared through SetpointTracker. Pure and clock-free; real-time
 safe after the first step (3×3 and small solves, the compiled tip).
 """

@@ -122,3 +122,28 @@ def test_supervisor_catches_a_forced_divergence():
     assert supervised["events"] and supervised["events"][0]["to"] == "off", supervised  # static: no frozen level
     assert supervised["events"][0]["reason"] == "saturation", supervised
     assert not shipped["end_stop"] and shipped["xy"] <= off["xy"] and shipped["sat"] <= 1.0, (off, shipped)
+
+
+@pytest.mark.unit
+def test_the_kbc9_family_runs_the_nine_dof_stack_told_each_mounting():
+    """configs/seas/family-kbc9.toml (issue 18 item 9): the same 30 seas under kbc9-automated, the
+    kbc9 model, the Table 3 measure (active_rmse: the sections in the right mode) as the promise's
+    metric, and each sea's mounting given to the controller's world-frame terms; the 7-DOF family
+    keeps its model, metric and overrides."""
+    from campaigns.seas import items
+
+    nine, seven = load_family("seas/family-kbc9.toml"), load_family(None)
+    assert [s.id for s in nine.seas] == [s.id for s in seven.seas]
+    assert (nine.model, nine.metric, nine.trajectories) == ("kbc9", "active_rmse", ["kbc9-automated"])
+    its = items(nine, quick=True)
+    assert {i.spec["model"] for i in its} == {"kbc9"}
+    for i in its:
+        m = i.spec["ship_overrides"]["mounting"]
+        assert i.spec["controller_overrides"]["ninedof"]["base_offset_m"] == [m["x_B"], m["y_B"], m["z_B"]]
+    assert any(i.spec["controller_overrides"]["ninedof"]["base_offset_m"] != [0.0, 0.0, 0.0] for i in its)
+    paper = items(nine, quick=True, variant="paper")[0].spec["controller_overrides"]["ninedof"]
+    assert paper["adapt_frames"] == "all" and "base_offset_m" in paper
+    assert nine.variants["paper"] == {"ninedof": {"adapt_frames": "all"}}  # not written into by items()
+    s7 = items(seven, quick=True)
+    assert {i.spec["model"] for i in s7} == {"kbc7"} and seven.metric == "rmse_xy"
+    assert all("ninedof" not in i.spec["controller_overrides"] for i in s7)
