@@ -14,6 +14,19 @@ import pytest
 pytestmark = [pytest.mark.process, pytest.mark.slow]
 
 
+def _quick_tables(out, parts: str) -> dict:
+    """crane-tables --quick --only ``parts`` into ``out`` (2 workers); its ledger."""
+    r = subprocess.run(
+        [sys.executable, "-m", "campaigns.tables", "--quick", "--only", parts]
+        + ["--out", str(out), "--quiet", "--workers", "2"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads((out / "ledger.json").read_text())
+
+
 def test_quick_tables_end_to_end(tmp_path):
     """22 runs of 40 s (headline s1; Table 5's ideal and x1.2/x1.2 cells; Table 6 at scale 1 with
     the ideal and the +20% twin). Measured (mujoco, seed 6): ours s1 static 78%, self-tuning 78%
@@ -21,17 +34,9 @@ def test_quick_tables_end_to_end(tmp_path):
     +1.3% self-tuning (before the SMC took the measured q̈ the crane sank into its end stops:
     +3453%); Table 6 ours 79% ideal and 79% with errors."""
     out = tmp_path / "tables"
-    r = subprocess.run(
-        [sys.executable, "-m", "campaigns.tables", "--quick", "--only", "headline,table5,table6"]
-        + ["--out", str(out), "--quiet", "--workers", "2"],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert r.returncode == 0, r.stderr[-3000:]
+    ledger = _quick_tables(out, "headline,table5,table6")
     for name in ("report.md", "results.csv", "tables.csv", "ledger.json", "reductions.png", "table5.png"):
         assert (out / name).stat().st_size > 0, name
-    ledger = json.loads((out / "ledger.json").read_text())
     assert ledger["runs"] == 22 and ledger["failed"] == 0, ledger
     report = (out / "report.md").read_text()
     for printed in ("63%", "73%", "+56%", "+6%", "85%", "88%"):  # the paper's numbers, beside ours
@@ -51,18 +56,10 @@ def test_quick_ninedof_tables_end_to_end(tmp_path):
     automated run (130 s; mujoco, seed 6): Table 2 with the paper's settings, ours, ours with the
     exact world hold, and compensation off; Tables 3-4's heavy payload in wind, self-tuning on and
     frozen, double and single pendulum. Measured on seed 6 (seeds 7, 8 the same directions, the
-    closing note of stop 27): ours a/c/e improvement 80/55/60%, active RMSE 0.250 m against 0.404 m
+    closing note of stop 27): ours a/c/e improvement 81/58/60%, active RMSE 0.250 m against 0.404 m
     off; the paper's reading (ξ, Υ adapting in world frame too) doubles e's world error (0.58 m)."""
     out = tmp_path / "tables9"
-    r = subprocess.run(
-        [sys.executable, "-m", "campaigns.tables", "--quick", "--only", "kbc9-table2,kbc9-table3,kbc9-table4"]
-        + ["--out", str(out), "--quiet", "--workers", "2"],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert r.returncode == 0, r.stderr[-3000:]
-    ledger = json.loads((out / "ledger.json").read_text())
+    ledger = _quick_tables(out, "kbc9-table2,kbc9-table3,kbc9-table4")
     assert ledger["runs"] == 7 and ledger["failed"] == 0, ledger
     report = (out / "report.md").read_text()
     for printed in ("98.73%", "92.70%", "0.0546", "+0.04%", "-16.84%", "0.38%", "0.1365"):  # the paper's, beside ours
