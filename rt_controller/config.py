@@ -246,7 +246,15 @@ def _check_ninedof(path: Path, out: dict) -> None:
         raise fail(path, "ninedof", "epsilon_3", f"must be < epsilon_2 ({n['epsilon_2']}), got {n['epsilon_3']}")
     if n["k2"] <= 1 or n["n_i"] < 1:
         raise fail(path, "ninedof", "k2" if n["k2"] <= 1 else "n_i", "expected k2 > 1 and n_i >= 1")
-    for key in ("z_r_nominal", "pass1_margin_m", "pass2_margin_m", "rho_per_s", "gamma_per_s", "upsilon_limit_m"):
+    for key in (
+        "z_r_nominal",
+        "pass1_margin_m",
+        "pass2_margin_m",
+        "rho_per_s",
+        "gamma_per_s",
+        "upsilon_limit_m",
+        "upsilon_error_lowpass_s",
+    ):
         if n[key] < 0:
             raise fail(path, "ninedof", key, f"must be >= 0, got {n[key]}")
     if n["pass1_margin_m"] < n["pass2_margin_m"]:

@@ -41,7 +41,13 @@ class DeckFrameConfig:
 
     def __post_init__(self) -> None:
         lo, hi = self.xi_bounds
-        if self.rho_per_s < 0 or self.gamma_per_s < 0 or not lo < 0 < hi or self.upsilon_limit_m < 0:
+        if (
+            self.rho_per_s < 0
+            or self.gamma_per_s < 0
+            or not lo < 0 < hi
+            or self.upsilon_limit_m < 0
+            or self.error_lowpass_s < 0
+        ):
             raise ValueError(f"deck-frame compensation: expected rates >= 0 and xi bounds around 0, got {self}")
 
 
@@ -70,6 +76,8 @@ class DeckFrameCompensation:
         payload ``error`` = actual − desired (x, y; deck frame, m)."""
         c = self.cfg
         tilt = (math.tan(roll), math.tan(pitch))
+        if not tune:
+            self.error_lp = None  # a low-pass restarts from the error when tuning resumes
         if tune:
             lo, hi = c.xi_bounds
             for i in range(2):

@@ -527,7 +527,8 @@ class ControllerManager:
         while not self.lost:
             if self._plant_stopped() and self.opt.recover_s:
                 return LoopOutcome.PLANT_STOP
-            if prime_ns and not lead_ns and link.latest is not None:  # trigger "phase": prime before the deadline
+            if prime_ns and not lead_ns and link.latest is not None and not sched.repeat_pending:
+                # trigger "phase": prime before the deadline (not before a repeat: it runs at once)
                 await sched.sleep_until(sched.deadline - prime_ns)
                 guard.run(sched.deadline, self.controller.keep_warm, link.latest, self.period)
             tick: Tick = await sched.wait()
@@ -537,7 +538,8 @@ class ControllerManager:
                 if (f := self._miss(MissCause.LATE_WAKEUP, link.latest.t if link.latest else 0.0, now)) is not None:
                     return f
             this_deadline = tick.deadline_ns
-            self.stats.ticks += 1
+            if not tick.repeat:  # a repeat is the same period again (a catch-up), not a period of its own
+                self.stats.ticks += 1
             st = link.latest
             if prime_ns and lead_ns and st is not None and st.seq <= used:  # trigger "state": prime in the lead
                 guard.run(this_deadline + lead_ns, self.controller.keep_warm, st, self.period)
@@ -549,6 +551,8 @@ class ControllerManager:
                     st, now = link.latest, time.monotonic_ns()  # its age is taken from now on
                     if not lead_ns or now > this_deadline + lead_ns + late_ns:
                         self.stats.late_states += 1
+            if (st is None or st.seq <= used) and tick.repeat:
+                continue  # the catch-up's own STATE is late: its period is answered already (the older STATE)
             if st is None or st.seq <= used:
                 stale += 1
                 if st is not None:
@@ -571,9 +575,10 @@ class ControllerManager:
             # behind (its age near a period, the command at the plant's boundary), and the phase
             # lock's bounded steps take some 20 periods to work it off
             behind = not tick.repeat and link.latest_recv_ns < this_deadline - tick_offset_ns() - p_ns // 2
-            if behind:
+            if behind:  # and the phase lock still sees it, against the period it belongs to
                 sched.again()
                 self.stats.catch_ups += 1
+                sched.correct(this_deadline - p_ns - (link.latest_recv_ns + tick_offset_ns()))
             else:  # a late state pulls the deadlines later (trigger "state": to lead_ns before the arrival)
                 sched.correct(this_deadline - (link.latest_recv_ns + tick_offset_ns()))
             if not self._running_seen:

@@ -6,7 +6,8 @@ it, then spins, calling ``drain`` so that datagrams arriving meanwhile are read 
 (``../shared/notes/measured-here.md``: sleep-then-spin measured best here). Every tick passes
 through the event loop once, so the session channel is served even at 1 kHz. On an overrun
 the missed cycles are skipped and counted, never caught up in a burst (ros2_control's
-controller manager does the same). No maths, no I/O of its own.
+controller manager does the same); ``again`` repeats one deadline at once, for a loop catching up a
+STATE backlog within its period. No maths, no I/O of its own.
 """
 
 from __future__ import annotations
@@ -61,6 +62,11 @@ class FixedRateScheduler:
         lateness): the loop catches up a STATE backlog within one period instead of staying one
         STATE behind."""
         self._again = True
+
+    @property
+    def repeat_pending(self) -> bool:
+        """``again`` was called: the next ``wait`` returns at once."""
+        return self._again
 
     async def wait(self) -> Tick:
         """Sleep until the next deadline (see the module docstring); then advance it by one period."""

@@ -101,3 +101,30 @@ def test_the_guard_primes_only_what_fits_and_tries_again_later():
     late = PrimeGuard(initial_cost_ns=1_000_000)  # fits 2 ms, not the 1 ms a late wake-up leaves
     assert not late.run(time.monotonic_ns() + 1_000_000, calls.append, "y")
     assert late.run(in_2ms(), calls.append, "z") and calls[-1] == "z"
+
+
+def test_the_scheduler_repeats_a_deadline_at_once_then_goes_on():
+    """FixedRateScheduler.again (the loop's catch-up): the next wait() returns the last deadline
+    again at once, marked repeat, with no lateness and nothing skipped; the wait after it sleeps to
+    the following period's deadline as if no repeat had happened."""
+    import asyncio
+    import time
+
+    from rt_controller.scheduler import FixedRateScheduler
+
+    async def run():
+        period = 5_000_000
+        s = FixedRateScheduler(period, 0.001, 0.0002, lambda: None)
+        first = s.start_at(time.monotonic_ns() + period)
+        a = await s.wait()
+        assert not s.repeat_pending
+        s.again()
+        assert s.repeat_pending
+        b = await s.wait()
+        c = await s.wait()
+        return first, a, b, c
+
+    first, a, b, c = asyncio.run(run())
+    assert a.deadline_ns == first and not a.repeat
+    assert b.repeat and b.deadline_ns == a.deadline_ns and b.late_us == 0.0 and b.skipped == 0
+    assert not c.repeat and c.deadline_ns == first + 5_000_000 and c.now_ns >= c.deadline_ns

@@ -167,4 +167,4 @@ def with_payload_mass(params: CraneParams, payload_mass_kg: float | None) -> Cra
         return params
     if not payload_mass_kg > 0:
         raise ValueError(f"payload mass: expected > 0 kg, got {payload_mass_kg}")
-    return replace(params, masses={**params.masses, "payload": float(payload_mass_kg)})
+    return replace(params, masses=MappingProxyType({**params.masses, "payload": float(payload_mass_kg)}))
