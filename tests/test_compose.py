@@ -125,11 +125,12 @@ def test_compose_file_runs_in_two_containers(tmp_path):
     for where, run in (("container", c), ("host", h)):
         s = run["summary"]
         assert s["mode"] == "srt" and s["scenario"] == "s1-nominal", where
-        # every period ticked or counted as skipped (a stall of the shared CI machine skips cycles: CI
-        # once skipped 55 of 2000 in the container), and at most 10% skipped
+        # every period ticked, counted as skipped, or its STATE answered by a catch-up (a tick that
+        # found an earlier period's STATE unused answers it too: after a stall, a burst; a stall of the
+        # shared CI machine skips cycles: CI once skipped 55 of 2000 in the container), at most 10% not ticked
         n = 100 * DURATION_S
-        ticks, skipped = s["ticks"], s["skipped_cycles"]
-        assert ticks + skipped >= n - 1 and ticks >= 0.9 * n, (where, ticks, skipped)
+        ticks, skipped, caught = s["ticks"], s["skipped_cycles"], s["catch_ups"]
+        assert ticks + skipped + caught >= n - 1 and ticks >= 0.9 * n, (where, ticks, skipped, caught)
         assert s["sim_time_s"] >= DURATION_S - 0.02, (where, s["sim_time_s"])
         assert s["plant_stops"] == [] and s["lost"] is None and len(s["sessions"]) == 1, (where, s["sessions"])
         assert s["datagrams"]["lost"] == 0 and s["datagrams"]["rejected"] == 0, (where, s["datagrams"])
