@@ -190,6 +190,33 @@ def test_payload_mass_and_a_locked_hook(engine):
         _make(engine, "kbc7", lock_hook=True)
 
 
+def test_the_hook_two_blocks_at_the_ropes_shortest(engine, model):
+    """Hauling in at the winch's full torque stops the rope at its shortest (the crane file's l8
+    stroke less the stop margin: the hook block at the fall point), and the state stays finite. Until
+    2026-12-22 the MuJoCo twin had no l8 stop: the kbc9 rope ran to -136 m in 3 s here, and a
+    world-frame run whose winch hauled in went non-finite when l8 passed 0."""
+    b = _make(engine, model)
+    try:
+        b.reset()
+        b.brake()
+        u = b.brake_efforts()  # the arm's holding efforts: it drifts only slowly in the second
+        b.release()
+        u[4] = b.effort_limits()[0][4]  # the winch hauling in at its saturation
+        b.command(u)
+        lo = CRANE[model]["strokes"]["l8"][0]
+        shortest = math.inf
+        for _ in range(round(1.5 / b.dt)):
+            b.step()
+            st = b.state()
+            assert np.all(np.isfinite(st.q)) and math.isfinite(st.l8), st
+            shortest = min(shortest, float(st.l8))
+        # it got there, and not through: the reported l8 (winch side, with the rope's stretch) dips below
+        # the stop's margin (0.01 m) at the impact, by up to 6 cm (pybullet, tension ~7 MN)
+        assert lo - 0.1 <= shortest <= lo + 0.02, (shortest, lo)
+    finally:
+        b.close()
+
+
 def test_payload_world_is_the_ship_pose_of_eq_18_applied_to_payload_deck(engine, model):
     """The STATE's two payload positions agree through the 9-DOF paper's eq. (18) (the controller's
     rt_controller/world_frame.imu_to_deck, the transform of its world-frame compensation): world =

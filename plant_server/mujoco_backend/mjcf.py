@@ -22,7 +22,7 @@ bodies. What URDF cannot say and the pybullet twin builds at run time is MJCF he
   rope routing of App. C / eq. (8), coefficients rewritten by the twin at [rope]
   relinearise_hz) with stiffness k and a dead band below its rest length: slack-capable;
 - actuators: ``motor`` on θ0 (gear −N, eq. (55)), d1, d2, d3, θw, ctrl = applied effort;
-- end stops: joint ranges on d1, d2, d3 (stroke ± [physics] stop_margin_m), limit rows;
+- end stops: joint ranges on d1, d2, d3 and l8 (stroke ± [physics] stop_margin_m), limit rows;
 - the weight of the (massless in the paper) lever and universal-joint links: ``gravcomp``.
 """
 

@@ -37,7 +37,8 @@ Per physics step (default 1 kHz):
      payload's torque on it: what pybullet's servo carries and passes to the extension);
   5. mj_step integrates; the cylinder loops are connect constraints, the sheaves are geared to
      the winch by joint equalities (φ_i = (r_w/r_i) θw, eq. (12)), the end stops are joint
-     limits, the brakes are joint equalities switched on at the braked position.
+     limits (d1, d2, d3, and l8: the hook two-blocks at the rope's shortest, as pybullet's), the
+     brakes are joint equalities switched on at the braked position.
 
 Constraints are MuJoCo's soft ones (configs/engines/mujoco.toml: d = 0.9999, timeconst 2 ms):
 steady residuals are nm; a row's impedance is relative to its own joint's inertia, so a load
@@ -156,7 +157,7 @@ class MujocoTwin(TwinInputs, PlantBackend):
         self.c_rope = 2 * rope["damping_ratio"] * math.sqrt(self.k_rope * self.m_hanging)
         self._relin_every = max(1, round(ph["rate_hz"] / rope["relinearise_hz"]))
         mgn = ph["stop_margin_m"]
-        self.stops = {k: (lo - mgn, hi + mgn) for k, (lo, hi) in self.crane["strokes"].items() if k != "l8"}
+        self.stops = {k: (lo - mgn, hi + mgn) for k, (lo, hi) in self.crane["strokes"].items()}
         links, joints = crane_structure(
             geo, ine, self.ship.mounting, self.pert.mass_scale, self.stops, model, self.lock_hook
         )
@@ -171,7 +172,7 @@ class MujocoTwin(TwinInputs, PlantBackend):
             self.N,
             self.cfg,
             rope_el,
-            {k: self.stops[k] for k in ("d1", "d2", "d3")},
+            {k: self.stops[k] for k in ("d1", "d2", "d3", "l8")},
             self.g,
             name=model,
             gui=gui,
