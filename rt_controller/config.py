@@ -60,6 +60,10 @@ NINEDOF_SCHEMA = {  # the 9-DOF paper's stack (rt_controller/ninedof_stack.py); 
     "world_terms": Optional(("enum", ("paper", "exact")), "paper"),
     # where ξ and Υ adapt (13)-(16): "all" the paper as we read it, "deck" ours (only while S_WF = 0)
     "adapt_frames": Optional(("enum", ("all", "deck")), "all"),
+    # ours: the sway damper's gain c (1/s), leak (s) and largest tip offset (m) (trajectory_modifier.SwayDamper)
+    "damping_per_s": Optional("float", 0.0),
+    "damping_leak_s": Optional("float", 1.0),
+    "damping_limit_m": Optional("float", 0.5),
 }
 _GAINS = ("list", "float")  # one per joint of the model (kbc7: 7, kbc9: 9), checked by SmcGains
 CONTROLLER_SCHEMA = {
@@ -115,6 +119,7 @@ CONTROLLER_SCHEMA = {
         "recover_wait_s": "float",
         "start_timeout_s": "float",
         "nonfinite_stop_ticks": "int",
+        "swing_fault_rad": Optional("float", 0.8),
         "late_state_grace_frac": "float",
         "align_states": "int",
         "command_copies": "int",
@@ -135,6 +140,8 @@ CONTROLLER_SCHEMA = {
         "engage_s": "float",
         "escalate_s": "float",
         "recover_s": "float",
+        "tracking_error_m": Optional("float", 0.0),
+        "tracking_error_s": Optional("float", 1.0),
     },
     "diagnostics": {
         k: "float" for k in ("warn_lateness_us", "error_lateness_us", "warn_compute_us", "error_compute_us")
@@ -188,6 +195,8 @@ def load_controller_config(
     if out["reference"]["omega"] <= 0 or out["reference"]["zeta"] <= 0:
         raise fail(path, "reference", "omega" if out["reference"]["omega"] <= 0 else "zeta", "must be > 0")
     for key, v in out["supervisor"].items():
+        if key == "tracking_error_m" and v >= 0:  # 0: the tracking alarm off
+            continue
         if key != "enabled" and not v > 0:
             raise fail(path, "supervisor", key, f"must be > 0, got {v}")
     pr = out["prediction"]
@@ -201,6 +210,8 @@ def load_controller_config(
     for key in ("state_timeout_periods", "nonfinite_stop_ticks", "align_states"):
         if lp[key] < 1:
             raise fail(path, "loop", key, f"must be >= 1, got {lp[key]}")
+    if lp["swing_fault_rad"] < 0:
+        raise fail(path, "loop", "swing_fault_rad", f"must be >= 0 rad (0: off), got {lp['swing_fault_rad']}")
     if lp["prime_min_period_s"] < 0:
         raise fail(path, "loop", "prime_min_period_s", f"must be >= 0 s, got {lp['prime_min_period_s']}")
     fractions = ("phase_offset_frac", "late_state_grace_frac", "phase_offset_max_frac")
@@ -235,7 +246,7 @@ def _check_ninedof(path: Path, out: dict) -> None:
         raise fail(path, "ninedof", None, 'missing section: [stack] kind = "9dof" needs it')
     if n["source"] == "recorded" and not n["recorded_csv"]:
         raise fail(path, "ninedof", "recorded_csv", 'source = "recorded" needs a CSV path (t, xdot, ydot, zdot)')
-    positive = ("deadman_s", "epsilon_1", "epsilon_2", "epsilon_3", "k1", "l8_min_m", "ramp_s")
+    positive = ("deadman_s", "epsilon_1", "epsilon_2", "epsilon_3", "k1", "l8_min_m", "ramp_s", "damping_leak_s")
     for key in positive:
         if not n[key] > 0:
             raise fail(path, "ninedof", key, f"must be > 0, got {n[key]}")
@@ -254,6 +265,8 @@ def _check_ninedof(path: Path, out: dict) -> None:
         "gamma_per_s",
         "upsilon_limit_m",
         "upsilon_error_lowpass_s",
+        "damping_per_s",
+        "damping_limit_m",
     ):
         if n[key] < 0:
             raise fail(path, "ninedof", key, f"must be >= 0, got {n[key]}")

@@ -5,8 +5,11 @@ loop, the clock and the link, and calls it.
 update(): STATE -> Measurement (adapter) -> the stack (rt_controller/stack.py) -> a safe
 command: efforts clamped to the plant's limits; a non-finite result is never sent (the last
 good command is repeated with the HOLD flag and counted); ``nonfinite_stop_ticks`` of them
-in a row is a fault (the caller sends STOP). No sockets, no clocks: the step length comes
-from the states' plant time.
+in a row is a fault (the caller sends STOP). So is a pendulum angle (rope or sling) measured
+more than ``[loop] swing_fault_rad`` from hanging (0: off): no control law of this stack holds a
+load swung that far (the hook's sling towards its gimbal lock), and the safe hold comes before
+the plant's state goes non-finite. No sockets, no clocks: the step length comes from the
+states' plant time.
 """
 
 from __future__ import annotations
@@ -60,6 +63,9 @@ class AntiSwayController:
         self.nonfinite = 0  # non-finite results suppressed (in all)
         self.clamped = 0  # commands clamped to the limits
         self._nonfinite_run = 0
+        self._swing_fault = float(cfg["loop"]["swing_fault_rad"])
+        self._sway_idx = np.arange(model.n_dof)[model.sway]
+        self._sway_rest = np.asarray(model.sway_rest, dtype=float)
         self._t_prev: float | None = None
         self._spare: Stack | None = None
         self.prediction = PredictionConfig.from_config(cfg["prediction"])
@@ -131,6 +137,16 @@ class AntiSwayController:
         )
         self._t_prev = st.t
         meas = self.adapter.measurement(st)
+        if self._swing_fault > 0.0:
+            swing = np.abs(np.asarray(meas.q, dtype=float)[self._sway_idx] - self._sway_rest)
+            if np.any(swing > self._swing_fault):  # NaN passes: the non-finite path below counts it
+                why = (
+                    f"a pendulum angle {float(np.max(swing)):.2f} rad from hanging at t={st.t:.3f} s "
+                    f"(limit {self._swing_fault} rad): STOP sent"
+                )
+                log.error("FAULT %s", why)
+                u = self.last_efforts if self.last_efforts is not None else np.zeros(self.model.n_act)
+                return ControlUpdate(u, True, False, None, Fault("swing", why))
         d = self.delay.observe(st.cmd_rtt_ns, period) if self.paced and self.prediction.enabled else 0
         out: StackOutput | None
         try:

@@ -391,7 +391,7 @@ class ControllerManager:
         if upd.fault is not None:
             self.fault = upd.fault
             log.error("ALARM %s", upd.fault.detail)
-            self.link.stop("fault: non-finite control output")
+            self.link.stop(f"fault: {upd.fault.kind}")
             return False
         for hook in self.opt.hooks:
             hook(st.t, self._elapsed(st))

@@ -29,6 +29,11 @@ module only chains them. Readings of the chain, written once here:
   motion), not as the "modification" alarm's, which watches x_DF, y_DF only.
 - Ours: ξ and Υ adapt only while S_WF = 0 (``[ninedof] adapt_frames = "deck"``; "all" the paper as
   we read it): their laws read the deck-frame error, which world frame lets grow by design.
+- Ours: the 7-DOF stack's sway damper (trajectory_modifier.SwayDamper, ``[ninedof] damping_per_s``,
+  ``damping_leak_s``, ``damping_limit_m``; 0 = off, shipped) adds its tip offset ȯ = c δ − o/τ from
+  the rope's deviation δ from the plumb line, in both frames, scaled by the authority; not in "off".
+- Ours: the winch is asked for l8,dm within the crane's l8 stroke less ``pass2_margin_m`` (the tip
+  mapping's floor is l8,min / 2; a shorter rope would two-block the hook at the fall point).
 - The world-frame part comes from ``[ninedof] world_terms`` (world_frame.py WORLD_TERMS): the paper's
   terms (18)-(29), or ours, the exact hold of the tip's world position.
 The Smith predictor (7-DOF stack) is shared through SetpointTracker. Pure and clock-free; real-time
@@ -52,6 +57,7 @@ from .stack import Measurement, StackOutput
 from .supervisor import Signals, Supervisor, SupervisorConfig
 from .tip_mapping import TipMapping, TipMappingConfig
 from .trajectory_integrator import TrajectoryIntegrator
+from .trajectory_modifier import SwayDamper
 from .world_frame import WORLD_TERMS
 
 MODES = ("off", "static", "selftune")
@@ -93,10 +99,12 @@ class NineDofStack:
         self.base = tuple(n["base_offset_m"])
         self.world = WORLD_TERMS[n["world_terms"]](self.base)
         self._adapt_all = n["adapt_frames"] == "all"
+        self.damper = SwayDamper(n["damping_per_s"], n["damping_leak_s"], n["damping_limit_m"])
         s = model.strokes
         true_lo = np.array([-np.inf, s["d1"][0], s["d2"][0], s["d3"][0]])
         true_hi = np.array([np.inf, s["d1"][1], s["d2"][1], s["d3"][1]])
         m1, m2 = n["pass1_margin_m"], n["pass2_margin_m"]
+        self.l8_lo, self.l8_hi = s["l8"][0] + m2, s["l8"][1] - m2  # the rope the winch is asked for
         self.lo1, self.hi1 = true_lo + m1, true_hi - m1
         self.lo2, self.hi2 = true_lo + m2, true_hi - m2
         self.optimizer = JibExtensionOptimizer(model, self.opt_cfg)
@@ -158,6 +166,7 @@ class NineDofStack:
         self.tip_map = TipMapping(self.tip_cfg, 0.5 * sum(model.strokes["d1"]), float(np.diff(model.strokes["d1"])[0]))
         self.deck = DeckFrameCompensation(self.deck_cfg, tuple(self.n["xi_initial"]))
         self.switch = FrameSwitch(self.switch_cfg, Frame.DECK)
+        self.damper.reset()
         self.xd_prev = np.zeros(3)
         self.tip_z_d = float(tip[2])
         self.l8_d = float(l8)
@@ -179,6 +188,7 @@ class NineDofStack:
         q_d0 = q.copy()
         q_d0[model.sway] = model.sway_rest
         self.tracker.start(q_d0)
+        self.damper.reset()
         self.supervisor.engage()
         self.started = True
 
@@ -233,8 +243,14 @@ class NineDofStack:
             a = dec.authority
             ad = a * self.world.deck_weight(strength)
             self._modification = math.hypot(df.x_df, df.y_df) * ad
-            x_dm = target + ad * np.array([df.x_df, df.y_df, 0.0]) + a * wf_part
+            if a > 0.0:
+                o = self.damper.step(dt, sway)
+            else:  # out of authority: it starts again from rest
+                self.damper.reset()
+                o = self.damper.o
+            x_dm = target + ad * np.array([df.x_df, df.y_df, 0.0]) + a * wf_part + a * np.array([o[0], o[1], 0.0])
             l8_dm = self.l8_d * (1.0 + ad * (df.cable_factor - 1.0))
+        l8_dm = min(max(l8_dm, self.l8_lo), self.l8_hi)  # ours: never the hook into the fall point (two-block)
         # pass 2 (6)-(10) within q_max/min,2, and the winch angle for l8,dm (7-DOF eq. (8))
         r2 = self.optimizer.solve(self.x2, x_dm, self.lo2, self.hi2, m.roll, m.pitch)
         self.x2, self._opt_error = r2.x, r2.error_m
@@ -265,10 +281,16 @@ class NineDofStack:
 
     def _signals(self, q: np.ndarray, m: Measurement, sway: np.ndarray) -> Signals:
         """The supervisor's inputs (as the 7-DOF stack's): saturation, strokes measured and set, the
-        rope's deviation from the plumb line, pass 2's error, the deck-frame modification."""
+        rope's deviation from the plumb line, pass 2's error, the deck-frame modification, and the
+        strokes' largest miss of the reference the SMC was last asked to follow."""
         sat = bool(np.any(np.abs(m.f_applied) >= 0.98 * self.tracker.saturation))
         strokes = []
+        trk = 0.0
+        ref = self.tracker.ref
         for name, i, lo, hi in self._strokes:
             strokes.append((name, float(q[i]), lo, hi))
             strokes.append((name + " setpoint", float(self.x2[i]), lo, hi))
-        return Signals(sat, tuple(strokes), float(np.hypot(sway[0], sway[1])), self._opt_error, self._modification)
+            if ref is not None:
+                trk = max(trk, abs(float(q[i]) - float(ref.x[i])))
+        sway_m = float(np.hypot(sway[0], sway[1]))
+        return Signals(sat, tuple(strokes), sway_m, self._opt_error, self._modification, trk)

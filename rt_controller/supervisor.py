@@ -20,8 +20,11 @@ Alarms (each from the stack's signals, thresholds in configs/controller.toml [su
                in a row above ``sway_floor_m``, or above ``sway_limit_m``;
   optimizer    the tip misses its target by more than ``optimizer_error_m`` for
                ``optimizer_error_s`` in a row (the target is out of reach);
-  modification the modifier moves the tip target by more than ``modification_limit_m``.
-The envelope alarms (saturation, end stop, sway limit: the crane at its physical limits, where
+  modification the modifier moves the tip target by more than ``modification_limit_m``;
+  tracking     a stroke coordinate misses its reference (what the SMC is asked) by more than
+               ``tracking_error_m`` for ``tracking_error_s`` in a row: the crane cannot follow
+               what the compensation asks (0: off).
+The envelope alarms (saturation, end stop, sway limit, tracking: the crane at its physical limits, where
 a frozen ξ still commands the same modification) go straight to OFF; the others step one level
 down, and again if still present ``escalate_s`` after the step; ``recover_s`` without alarm
 steps one level up. Every transition is an Event.
@@ -34,7 +37,7 @@ import enum
 import math
 from dataclasses import dataclass
 
-ENVELOPE_ALARMS = ("saturation", "end stop", "sway limit")  # straight to OFF
+ENVELOPE_ALARMS = ("saturation", "end stop", "sway limit", "tracking")  # straight to OFF
 
 
 class Level(enum.IntEnum):
@@ -60,6 +63,8 @@ class SupervisorConfig:
     engage_s: float
     escalate_s: float
     recover_s: float
+    tracking_error_m: float = 0.0  # 0: the tracking alarm off
+    tracking_error_s: float = 1.0
 
     @classmethod
     def from_config(cls, cfg: dict) -> SupervisorConfig:
@@ -75,6 +80,7 @@ class Signals:
     sway_m: float  # horizontal deviation of the rope from the plumb line
     optimizer_error_m: float  # the optimizer's tip error after its iterations
     modification_m: float  # horizontal distance between the modified and the planned tip target
+    tracking_error_m: float = 0.0  # the largest |measured − reference| of the stroke coordinates
 
 
 @dataclass(frozen=True)
@@ -109,6 +115,7 @@ class Supervisor:
         self._t_clear = t
         self._sat_s = 0.0
         self._opt_s = 0.0
+        self._trk_s = 0.0
         self._win_t = 0.0
         self._win_max = 0.0
         self._amps: list[float] = []
@@ -129,6 +136,10 @@ class Supervisor:
             start = self._start_ends.setdefault(name, (v - lo < c.stroke_margin_m, hi - v < c.stroke_margin_m))
             if (v - lo < c.stroke_margin_m and not start[0]) or (hi - v < c.stroke_margin_m and not start[1]):
                 return f"end stop ({name})"
+        trk = c.tracking_error_m > 0.0 and s.tracking_error_m > c.tracking_error_m
+        self._trk_s = self._trk_s + dt if trk else 0.0
+        if trk and self._trk_s >= c.tracking_error_s:
+            return "tracking"
         self._win_max = max(self._win_max, s.sway_m)
         self._win_t += dt
         if self._win_t >= c.sway_window_s:

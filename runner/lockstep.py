@@ -208,7 +208,7 @@ def _run(spec: RunSpec, model: CraneModel | None, progress: Callable[[float, flo
             compute_us = (time.perf_counter_ns() - t0) / 1e3
             if upd.fault is not None:
                 error = upd.fault.detail
-                core.on_stop("fault: non-finite control output")
+                core.on_stop(f"fault: {upd.fault.kind}")
                 break
             flags = proto.CommandFlag.HOLD if upd.hold else 0
             cmd = proto.Command(

@@ -6,6 +6,7 @@ while deck frame carries it with the deck."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -239,3 +240,44 @@ def test_the_exact_world_hold_keeps_the_payload_still_in_every_ship_motion(kbc9,
         assert np.any(paper[moved] > 0.5 * deck[moved]), (deck, paper)
     else:
         assert np.all(paper[moved] < np.maximum(0.1 * deck[moved], 0.03)), (deck, paper)
+
+
+def test_the_winch_is_never_asked_for_a_rope_shorter_than_its_stroke(kbc9, cfg9):
+    """Ours: l8,dm within the crane file's l8 stroke less pass 2's margin. Hauling in for 40 s at
+    0.5 m/s, the tip mapping's floor (l8,min / 2, tip_mapping.py) would ask for 0.5 m; the plant's
+    rope stops at 0.99 m (the hook two-blocks at the fall point)."""
+    lo = kbc9.strokes["l8"][0] + cfg9["ninedof"]["pass2_margin_m"]
+    out, _ = _kinematic_run(kbc9, cfg9, 40.0, rate=lambda t: np.array([0.0, 0.0, 0.5]))
+    asked = [float(o.x_dm[3]) for _, o, _, _ in out]
+    planned = [float(o.x_d[3]) for _, o, _, _ in out]
+    assert min(planned) < lo  # the case arises
+    assert min(asked) == pytest.approx(lo, abs=1e-12) and all(a >= lo - 1e-12 for a in asked)
+
+
+def test_the_sway_damper_moves_the_tip_towards_the_swinging_payload(kbc9, cfg9):
+    """Ours, [ninedof] damping_per_s (trajectory_modifier.SwayDamper, the 7-DOF stack's): with the
+    rope swung out, the compensated tip target moves towards the payload (ȯ = c δ − o/τ), scaled by
+    the supervisor's authority; 0 (shipped) and "off" leave it alone. Level deck, no rate: ξ's terms
+    are 0, so the damper is all the compensation."""
+    q = kbc9.initial_q()
+    i7 = kbc9.dof_names.index("theta7")
+    q[i7] += 0.1
+    tip, payload, l8 = kbc9.feedback(q)
+    delta = (np.asarray(payload) - np.asarray(tip))[:2]
+    m = Measurement(0.0, q, np.zeros(kbc9.n_dof), kbc9.holding_efforts(q), 0.0, 0.0, 0.0, 0.0)
+
+    def offsets(damping, mode):
+        n = dict(cfg9["ninedof"], damping_per_s=damping, damping_leak_s=10.0)
+        st = NineDofStack(kbc9, {**cfg9, "ninedof": n}, mode)
+        st.source = type("Zero", (), {"rate": staticmethod(lambda t: np.zeros(3))})()
+        res = []
+        for k in range(400):
+            o = st.step(dataclasses.replace(m, t=k * DT), DT)
+            res.append(np.asarray(o.x_dm[:2]) - np.asarray(o.x_d[:2]))
+        return np.array(res)
+
+    d = offsets(0.2, "static")
+    assert np.linalg.norm(d[-1]) > 0.02 and float(np.dot(d[-1], delta)) > 0.0, (d[-1], delta)
+    assert np.linalg.norm(d[-1]) > np.linalg.norm(d[100])  # it integrates the held swing
+    assert np.allclose(offsets(0.0, "static"), 0.0, atol=1e-9)
+    assert np.allclose(offsets(0.2, "off"), 0.0, atol=1e-12)

@@ -84,6 +84,23 @@ def test_end_stop_alarm_only_for_an_end_not_started_at():
     assert sup.level == Level.OFF and sup.events[-1].reason == "end stop (d1)"
 
 
+def test_tracking_alarm_needs_its_duration_and_is_off_at_zero():
+    """Ours, [supervisor] tracking_error_m (0, off, in both shipped files; design-notes §14): a stroke
+    missing its reference by more than the threshold for tracking_error_s in a row goes to OFF."""
+    assert SHIPPED.tracking_error_m == 0.0
+    cfg = dataclasses.replace(CFG, tracking_error_m=0.25, tracking_error_s=1.0)
+    sup = Supervisor(cfg, tunes=True)
+    run(sup, 0.9, 0.0, lambda t: quiet(tracking_error_m=0.3))  # not yet a second in a row
+    run(sup, 0.2, 0.9, lambda t: quiet(tracking_error_m=0.1))
+    run(sup, 0.9, 1.1, lambda t: quiet(tracking_error_m=0.3))
+    assert sup.level == Level.FULL
+    run(sup, 0.2, 2.0, lambda t: quiet(tracking_error_m=0.3))
+    assert sup.level == Level.OFF and sup.events[-1].reason == "tracking"
+    off = Supervisor(CFG, tunes=True)  # the shipped 0: off
+    run(off, 5.0, 0.0, lambda t: quiet(tracking_error_m=5.0))
+    assert off.level == Level.FULL
+
+
 def test_growing_sway_fires_a_single_swing_does_not():
     w = CFG.sway_window_s
     grow = lambda t: quiet(sway_m=0.1 * 1.5 ** (t / w) * abs(math.sin(2.0 * t)))  # +50% per window
