@@ -251,6 +251,7 @@ def summarise(rows: list[dict], fam: Family) -> list[dict]:
             sat = max((tm[s]["saturated_max_s"] or 0.0) for s in seeds) if seeds else math.nan
             sup = sum(tm[s]["sup_transitions"] or 0 for s in seeds)
             off_stop = any(bool(ref[s]["end_stop_reached"]) for s in seeds)
+            off_failed = [s for s in seeds if ref[s]["error"]]
             holds = (
                 not failed
                 and math.isfinite(p.reduction)
@@ -276,6 +277,7 @@ def summarise(rows: list[dict], fam: Family) -> list[dict]:
                     "saturated_max_s": sat,
                     "supervisor_transitions": sup,
                     "failed_seeds": failed,
+                    "off_failed_seeds": off_failed,
                     "promise_holds": holds,
                 }
             )
@@ -306,8 +308,12 @@ def write_report(out: Path, summary: list[dict], fam: Family, variant: str, quic
         med = red[len(red) // 2] if red else math.nan
         worst = min(rs, key=lambda r: r["reduction"] if math.isfinite(r["reduction"]) else -math.inf) if rs else None
         held = sum(r["promise_holds"] for r in rs)
+        # the cells where the crane with compensation off stays within its envelope (no end stop, no fault)
+        within = [r for r in rs if not r["off_end_stop"] and not r["off_failed_seeds"]]
         lines.append(
-            f"**{mod}**: promise holds on {held} of {len(rs)} sea-trajectory cells; median reduction "
+            f"**{mod}**: promise holds on {held} of {len(rs)} sea-trajectory cells "
+            f"({sum(r['promise_holds'] for r in within)} of the {len(within)} where off reaches no end stop "
+            "and ends without a fault); median reduction "
             f"{100 * med:.0f}%; worst {worst['sea']} {worst['trajectory']} {100 * worst['reduction']:.0f}% "
             f"[{100 * worst['ci_low']:.0f}, {100 * worst['ci_high']:.0f}]"
             if worst
@@ -328,7 +334,8 @@ def write_report(out: Path, summary: list[dict], fam: Family, variant: str, quic
         lines.append(
             f"| {r['sea']} | {r['trajectory'].split('-')[0]} | {r['modifier']} | {r['off_rmse']:.4f} | "
             f"{r['rmse']:.4f} | {ci} | {'yes' if r['end_stop'] else 'no'}"
-            f"{' (off too)' if r['off_end_stop'] else ''} | {r['saturated_max_s']:.2f} | "
+            f"{' (off too)' if r['off_end_stop'] else ''}{' (off: fault)' if r['off_failed_seeds'] else ''} | "
+            f"{r['saturated_max_s']:.2f} | "
             f"{r['supervisor_transitions']} | {'holds' if r['promise_holds'] else '**broken**'} |"
         )
     (out / "report.md").write_text("\n".join(lines) + "\n")

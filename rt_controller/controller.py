@@ -65,7 +65,6 @@ class AntiSwayController:
         self._nonfinite_run = 0
         self._swing_fault = float(cfg["loop"]["swing_fault_rad"])
         self._sway_idx = np.arange(model.n_dof)[model.sway]
-        self._sway_rest = np.asarray(model.sway_rest, dtype=float)
         self._t_prev: float | None = None
         self._spare: Stack | None = None
         self.prediction = PredictionConfig.from_config(cfg["prediction"])
@@ -137,8 +136,9 @@ class AntiSwayController:
         )
         self._t_prev = st.t
         meas = self.adapter.measurement(st)
-        if self._swing_fault > 0.0:
-            swing = np.abs(np.asarray(meas.q, dtype=float)[self._sway_idx] - self._sway_rest)
+        if self._swing_fault > 0.0:  # from hanging: the plumb line's angles at the measured arm and deck tilt
+            q = np.asarray(meas.q, dtype=float)
+            swing = np.abs(q[self._sway_idx] - self.model.plumb_sway(q[self.model.arm], meas.roll, meas.pitch))
             if np.any(swing > self._swing_fault):  # NaN passes: the non-finite path below counts it
                 why = (
                     f"a pendulum angle {float(np.max(swing)):.2f} rad from hanging at t={st.t:.3f} s "

@@ -90,8 +90,14 @@ def test_a_recorded_session_drives_the_crane(tmp_path):
             assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
             console_s = time.monotonic() - t_console
             ctrl.wait(timeout=60)
-            assert ctrl.returncode == 0, log.read_text()[-3000:]
+            text = log.read_text()
+            # on sea state 6 the world frame near the rope's shortest (l8 1.5 -> 1.0 m) swings the load
+            # past [loop] swing_fault_rad (0.8 rad; 0.92 rad without the fault) by 11-15 s: that fault,
+            # STOP and safe hold, may end the run after the session (README "A load swung out of control")
+            swung = "FAULT a pendulum angle" in text
+            assert ctrl.returncode == 0 or swung, text[-3000:]
     s = json.loads((out / "summary.json").read_text())
+    assert not swung or s.get("error", "").startswith("a pendulum angle"), s.get("error")
     op = s["operator"]
     assert op["received"] >= 0.8 * 50 * 9.0 and op["rejected_by_reason"] == {"bad_tag": 1}, op
     assert op["status_sent"] > 100, op

@@ -147,3 +147,36 @@ def test_the_kbc9_family_runs_the_nine_dof_stack_told_each_mounting():
     s7 = items(seven, quick=True)
     assert {i.spec["model"] for i in s7} == {"kbc7"} and seven.metric == "rmse_xy"
     assert all("ninedof" not in i.spec["controller_overrides"] for i in s7)
+
+
+@pytest.mark.unit
+def test_the_promise_and_the_cells_beyond_the_crane(tmp_path):
+    """campaigns.seas.summarise on synthetic results: the promise per cell (reduction >= 0, no end
+    stop, no long saturation, no failed seed, off's included), and the report's second count, the
+    cells where the crane with compensation off stays in its envelope (no end stop, no fault)."""
+    from campaigns.engine import METRICS
+    from campaigns.seas import summarise, write_report
+
+    fam = load_family("seas/family-kbc9.toml")
+
+    def row(sea, mod, seed, rmse, stop=False, error=None):
+        m = {k: None for k in METRICS}
+        m.update(active_rmse=rmse, end_stop_reached=stop, saturated_max_s=0.0, sup_transitions=0, error=error)
+        return {"labels": {"sea": sea, "trajectory": "kbc9-automated", "modifier": mod, "seed": seed}, "metrics": m}
+
+    rows = []
+    for seed in (1, 2):
+        rows += [row("calm", "off", seed, 0.10), row("calm", "selftune", seed, 0.05)]
+        rows += [row("worse", "off", seed, 0.10), row("worse", "selftune", seed, 0.12)]
+        rows += [row("stop", "off", seed, 0.10), row("stop", "selftune", seed, 0.05, stop=seed == 2)]
+        fault = "a pendulum angle 0.81 rad from hanging" if seed == 1 else None
+        rows += [row("beyond", "off", seed, None, error=fault)]
+        rows += [row("beyond", "selftune", seed, 0.2)]
+    cells = {r["sea"]: r for r in summarise(rows, fam)}
+    assert cells["calm"]["promise_holds"] and cells["calm"]["reduction"] == pytest.approx(0.5)
+    assert not cells["worse"]["promise_holds"] and not cells["stop"]["promise_holds"]
+    assert not cells["beyond"]["promise_holds"] and cells["beyond"]["off_failed_seeds"] == [1]
+    write_report(tmp_path, list(cells.values()), fam, "default", False, {})
+    text = (tmp_path / "report.md").read_text()
+    assert "promise holds on 1 of 4 sea-trajectory cells (1 of the 3 where off reaches no end stop" in text
+    assert "(off: fault)" in text

@@ -47,22 +47,31 @@ def _swung(st, idx: int, by: float):
     return st._replace(q=tuple(q))
 
 
+def _hanging(c, st):
+    """The rope's (and sling's) angles hanging along the plumb line at the state's arm and deck tilt."""
+    m = c.adapter.measurement(st)
+    return c.model.plumb_sway(np.asarray(m.q)[c.model.arm], m.roll, m.pitch)
+
+
 def test_a_swing_beyond_the_limit_is_a_fault_and_below_it_is_not(kbc7):
     states = _states(kbc7, "s1-nominal")
     cfg = load_controller_config(None, {}, model="kbc7")
     limit = cfg["loop"]["swing_fault_rad"]
     assert limit == 0.8
-    for i, rest in zip(np.arange(kbc7.n_dof)[kbc7.sway], kbc7.sway_rest, strict=True):
+    idx = np.arange(kbc7.n_dof)[kbc7.sway]
+    for j, i in enumerate(idx):
         c = AntiSwayController(kbc7, cfg, "selftune", None)
         c.set_limits(-kbc7.saturation, kbc7.saturation)
         c.begin(resuming=False)
         for st in states[:20]:
             assert c.update(st, PERIOD).fault is None
         st = states[20]
-        assert abs(st.q[i] - rest) < 0.1
-        near = c.update(_swung(st, i, limit - 0.1 - (st.q[i] - rest)), PERIOD)
+        hanging = _hanging(c, st)[j]
+        assert abs(st.q[i] - hanging) < 0.1
+        near = c.update(_swung(st, i, hanging + limit - 0.1 - st.q[i]), PERIOD)
         assert near.fault is None and near.out is not None
-        far = c.update(_swung(states[21], i, -(limit + 0.05) - (states[21].q[i] - rest)), PERIOD)
+        st = states[21]
+        far = c.update(_swung(st, i, _hanging(c, st)[j] - (limit + 0.05) - st.q[i]), PERIOD)
         assert far.fault is not None and far.fault.kind == "swing" and "from hanging" in far.fault.detail
         assert far.out is None and np.all(np.isfinite(far.efforts))
     off = AntiSwayController(kbc7, load_controller_config(None, {"loop": {"swing_fault_rad": 0.0}}, model="kbc7"))
