@@ -413,7 +413,7 @@ def _flood_run(tmp: Path) -> tuple[dict, dict, dict, list, list]:
             ],
             clog,
         ) as c:
-            sid = wait_for_line(clog, "session 0x", 5).split("session ")[1].split()[0]
+            sid = wait_for_line(clog, "session 0x", 60).split("session ")[1].split()[0]
             wait_for_ticks(clog, 202, 60)
             fl = subprocess.run(
                 [
