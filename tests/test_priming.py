@@ -9,12 +9,13 @@ import time
 
 import numpy as np
 import pytest
+from recorded_states import recorded_states
 
 from rt_controller.config import load_controller_config
 from rt_controller.controller import AntiSwayController
 from rt_controller.models import create_model
 from rt_controller.priming import PrimeGuard
-from runner.lockstep import RunSpec, run_lockstep
+from runner.lockstep import RunSpec
 
 pytestmark = pytest.mark.unit
 
@@ -29,19 +30,8 @@ def model():
 @pytest.fixture(scope="module")
 def states(model):
     """The STATEs of a 3 s self-tuning lockstep run on sea state 6 (s1-nominal)."""
-    seen = []
-    original = AntiSwayController.update
-
-    def recording(self, st, period):
-        seen.append(st)
-        return original(self, st, period)
-
-    AntiSwayController.update = recording  # type: ignore[method-assign]
-    try:
-        res = run_lockstep(RunSpec("s1-nominal", duration_s=3.0, engine="mujoco"), model=model)
-    finally:
-        AntiSwayController.update = original  # type: ignore[method-assign]
-    assert res.error is None and len(seen) >= 290
+    seen = recorded_states(RunSpec("s1-nominal", duration_s=3.0, engine="mujoco"), model)
+    assert len(seen) >= 290
     return seen
 
 

@@ -8,11 +8,12 @@ import math
 
 import numpy as np
 import pytest
+from recorded_states import recorded_states
 
 from rt_controller.config import load_controller_config, with_stack
 from rt_controller.controller import AntiSwayController
 from rt_controller.models import create_model
-from runner.lockstep import RunSpec, run_lockstep
+from runner.lockstep import RunSpec
 
 pytestmark = pytest.mark.unit
 
@@ -25,20 +26,7 @@ def kbc7():
 
 
 def _states(model, scenario: str, engine: str = "mujoco", seconds: float = 0.5):
-    seen = []
-    original = AntiSwayController.update
-
-    def recording(self, st, period):
-        seen.append(st)
-        return original(self, st, period)
-
-    AntiSwayController.update = recording  # type: ignore[method-assign]
-    try:
-        res = run_lockstep(RunSpec(scenario, duration_s=seconds, engine=engine, model=model.name), model=model)
-    finally:
-        AntiSwayController.update = original  # type: ignore[method-assign]
-    assert res.error is None, res.error
-    return seen
+    return recorded_states(RunSpec(scenario, duration_s=seconds, engine=engine, model=model.name), model)
 
 
 def _swung(st, idx: int, by: float):
