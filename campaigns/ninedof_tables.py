@@ -69,14 +69,21 @@ PAPER = {
 }
 """The paper's printed numbers (Tables 2-4 and section 4.1's actuator speeds)."""
 
+TABLE8_K_BETA = [1.0e5, 1.0e5, 5.0e4, 1.0e4, 1.0e4, 0.0, 0.0, 0.0, 0.0]
+"""The 7-DOF paper's Table 8 kβ on the kbc9 rows (configs/controller-kbc9.toml ships 4x these)."""
+
 VARIANTS = {
-    "paper": {"ninedof": {"adapt_frames": "all", "world_terms": "paper"}},
+    "paper": {"ninedof": {"adapt_frames": "all", "world_terms": "paper", "damping_per_s": 0.0}},
     "ours": {},
     "ours-exact": {"ninedof": {"world_terms": "exact"}},
+    "ours-table8": {"smc": {"k_beta": TABLE8_K_BETA}, "ninedof": {"damping_per_s": 0.0}},
 }
 """Controller settings: the paper's stack as we read it (ξ, Υ adapt in both frames, the world terms
-(18)-(29)); ours (configs/controller-kbc9.toml as it is: ξ, Υ adapt in deck frame only); ours with
-the exact world hold (rt_controller/world_frame.py). Table 2 runs all three, Tables 3-4 the first two."""
+(18)-(29), none of our sway damper) on our SMC gains (the 9-DOF paper's actuators are kinematic: it
+prints none); ours (configs/controller-kbc9.toml as it is: ξ, Υ adapt in deck frame only, the sway
+damper, kβ 4x Table 8's); ours with the exact world hold (rt_controller/world_frame.py); ours on
+Table 8's kβ without the damper (what stop 28 shipped). Table 2 runs all four (``quick``: not the
+last), Tables 3-4 the first two."""
 
 CONTROL = ("selftune", False, "heavy", False)  # tuning, wind, payload, single pendulum
 OFF = ("off", False, "heavy", False)
@@ -119,7 +126,7 @@ def cases(only: set[str], quick: bool) -> list[tuple[str, bool, str, bool, str]]
     if only & set(PARTS):
         want += [(*CONTROL, "ours"), (*OFF, "ours")]
     if "kbc9-table2" in only:
-        want += [(*CONTROL, v) for v in VARIANTS]
+        want += [(*CONTROL, v) for v in VARIANTS if not (quick and v == "ours-table8")]
     variants = ("ours",) if quick else ("paper", "ours")
     for v in variants:
         if "kbc9-table3" in only or "kbc9-table4" in only:
@@ -287,8 +294,11 @@ def report_lines(s: dict[str, list[dict]]) -> list[str]:
     ]
     what = {
         "paper": "the paper's stack as we read it (ξ, Υ adapt in both frames; world terms (18)-(29))",
-        "ours": "our settings (configs/controller-kbc9.toml: ξ, Υ adapt in deck frame only)",
+        "ours": (
+            "our settings (configs/controller-kbc9.toml: ξ, Υ adapt in deck frame only, sway damper, kβ 4x Table 8's)"
+        ),
         "ours-exact": "our settings with the exact world hold (world_terms = exact, rt_controller/world_frame.py)",
+        "ours-table8": "our settings on Table 8's kβ, without the sway damper (as stop 28 shipped)",
     }
     for v in VARIANTS:
         t2 = [c for c in s.get("kbc9-table2", []) if c["section"] != "speed" and c["variant"] == v]

@@ -16,6 +16,14 @@ control of s1, γ* = F*/b), whose second surface is the actuator-state error
 s2 = γ_a − γ*; with eq. (90) as printed this gives ṡ2 = −b s2 − u1 + u2, which is stable.
 The plant reports the applied efforts, so γ_a is measured.
 
+The robust correction is bounded by kβ (a property of (90) as printed, with either reading of
+(95)): outside s1's boundary layer (|Φα s1| ≥ 1) u1 is constant, u̇1 = 0, and (90) leaves
+u = γ̇ + bγ + u2, so the commanded effort departs from the model's M q̈_d − Mλė + a by |u2| ≤ kβ
+per row; kα sets only the damping term b⁻¹u̇1 inside the layer. A disturbance larger than kβ on a
+row (a load swinging on a crane, a model error) is not rejected: the error grows until it stops.
+Table 8's kβ are the 7-DOF crane's; the kbc9 crane's are ours (configs/controller-kbc9.toml [smc],
+docs/design-notes.md §14).
+
 γ̇ = b⁻¹(Ṁ q̈_d + M q⃛_d − Ṁλė − Mλë + ȧ) and u̇1 = −kα Φα ṡ1 inside the boundary layer (0
 outside), with ṡ1 = ë + λė and ë = q̈ − q̈_d. q̈ is the model's estimate M⁻¹(F_applied − a) as the
 stack's acceleration observer corrects it (``qdd_of``; rt_controller/acceleration.py gives the

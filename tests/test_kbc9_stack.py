@@ -43,7 +43,10 @@ def test_the_kbc9_controller_file_is_controller_toml_but_for_the_gains():
     assert set(kbc9) == set(kbc7) and kbc9["ninedof"] is not None and kbc7["ninedof"] is None
     for table in sorted(k for k in kbc7 if k not in ("smc", "ninedof") and not k.startswith("_")):  # _path: the file
         assert kbc9[table] == kbc7[table], table
-    assert {k: v[:5] for k, v in kbc9["smc"].items()} == {k: v[:5] for k, v in kbc7["smc"].items()}
+    # the gains of the actuated rows are Table 8's, but for kβ: 4x (ours; smc.py, design-notes §14)
+    same = lambda cfg: {k: v[:5] for k, v in cfg["smc"].items() if k != "k_beta"}
+    assert same(kbc9) == same(kbc7)
+    assert kbc9["smc"]["k_beta"][:5] == [4.0 * v for v in kbc7["smc"]["k_beta"][:5]]
 
 
 def test_the_modifier_emits_every_plumb_angle():
@@ -75,3 +78,26 @@ def test_the_stack_steps_the_kbc9_crane(model, modifier):
     # the desired payload hangs l8 + l11 below the desired tip
     assert out.payload_desired[2] == pytest.approx(out.x_d[2] - out.x_d[3] - model.p.l11, abs=1e-12)
     assert out.payload_desired[2] == pytest.approx(model.payload(q)[2], abs=1e-9)
+
+
+def test_the_smcs_correction_is_bounded_by_k_beta(model):
+    """Eq. (90) as printed (rt_controller/smc.py): with the crane at rest on its holding efforts and
+    the jib 0.2 m short of its setpoint, s1 is far outside its boundary layer, u1 = kα, u̇1 = 0, and
+    the jib's command departs from the holding effort by kβ exactly, not by kα: kβ, not kα, is the
+    largest steady correction the SMC makes. The slew and the other strokes are not asked to move."""
+    from rt_controller.smc import SlidingModeController, SmcGains
+
+    cfg = load_controller_config(model="kbc9")
+    g = SmcGains.from_config(cfg["smc"], model)
+    smc = SlidingModeController(model, g)
+    q = model.initial_q()
+    hold = model.holding_efforts(q)
+    qd = q.copy()
+    qd[2] += 0.2
+    z = np.zeros(model.n_dof)
+    out = smc.step(q, z, hold, (qd, z, z, z), 0.0, 0.0, 0.0, 0.0)
+    assert out.s1[2] == pytest.approx(-g.lam[2] * 0.2)
+    assert out.efforts[2] - hold[2] == pytest.approx(g.k_beta[2], rel=1e-6)
+    assert g.k_alpha[2] > 2 * g.k_beta[2]  # the bound is kβ's, whatever kα
+    others = [0, 1, 3, 4]
+    assert out.efforts[others] == pytest.approx(hold[others], rel=1e-3, abs=50.0)

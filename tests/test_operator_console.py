@@ -114,7 +114,8 @@ def test_a_recorded_session_drives_the_crane(tmp_path):
     assert abs((dz[at(8.2)] - dz[at(5.9)]) - 0.1) < 0.03, (dz[at(8.2)], dz[at(5.9)])  # 0.05 m/s for 2 s
     assert swf[at(4.9)] == 0.0 and swf[at(8.9)] > 0.5  # the press at 5 s: S_WF ramps over 5 s
     end = at(console_s + 1.0)  # a second after the console ended: the dead man holds the target
-    assert end < len(t) - 100 and np.ptp(dx[end:]) < 1e-9 and np.ptp(dz[end:]) < 1e-9
+    # (at least 0.3 s of it: the swing fault may end the run at 12-13 s, the console's end + 2.5 s)
+    assert end < len(t) - 30 and np.ptp(dx[end:]) < 1e-9 and np.ptp(dz[end:]) < 1e-9
     payload_x = np.array([float(x["payload_x"]) for x in rows])
     assert abs(payload_x[at(7.0)] - dx[at(7.0)]) < 0.15  # the crane carried the payload along
     status = [json.loads(x) for x in open(tmp_path / "status.jsonl")]

@@ -55,9 +55,11 @@ def test_quick_ninedof_tables_end_to_end(tmp_path):
     """crane-tables --quick --only kbc9-table2,kbc9-table3,kbc9-table4 (issue 18): 7 runs of the 9-DOF
     automated run (130 s; mujoco, seed 6): Table 2 with the paper's settings, ours, ours with the
     exact world hold, and compensation off; Tables 3-4's heavy payload in wind, self-tuning on and
-    frozen, double and single pendulum. Measured on seed 6 (seeds 7, 8 the same directions, the
-    closing note of stop 27): ours a/c/e improvement 81/58/60%, active RMSE 0.250 m against 0.404 m
-    off; the paper's reading (ξ, Υ adapting in world frame too) doubles e's world error (0.58 m)."""
+    frozen, double and single pendulum. Measured on seed 6 with the SMC's kβ at 4× Table 8's and
+    the sway damper on (2026-12-22; seeds 7, 8 the same directions, design-notes §14): ours a/c/e
+    improvement 84/68/81%, a 0.107 m against 0.165 m off, e 0.131 m against 0.648 m off; the
+    paper's reading (ξ, Υ adapting in world frame too, no damper) 63/43/33%, e 0.54 m; Table 3's
+    heavy payload in wind +0.7%, Table 4's double vs single 0.16%."""
     out = tmp_path / "tables9"
     ledger = _quick_tables(out, "kbc9-table2,kbc9-table3,kbc9-table4")
     assert ledger["runs"] == 7 and ledger["failed"] == 0, ledger
@@ -68,15 +70,16 @@ def test_quick_ninedof_tables_end_to_end(tmp_path):
     t2 = {(c["variant"], c["section"]): c for c in cells if c["table"] == "kbc9-table2"}
     num = lambda v, s, k: float(t2[(v, s)][k])
     for s in "ac":
-        assert num("ours", s, "improvement_pct") >= 40.0, t2[("ours", s)]
-    assert num("ours", "e", "improvement_pct") >= 30.0, t2[("ours", "e")]
+        assert num("ours", s, "improvement_pct") >= 55.0, t2[("ours", s)]
+    assert num("ours", "e", "improvement_pct") >= 60.0, t2[("ours", "e")]
     # adapting ξ and Υ in world frame (the paper as we read it) lets section e's world error grow
-    assert num("ours", "e", "average") < 0.8 * num("paper", "e", "average"), (t2[("ours", "e")], t2[("paper", "e")])
-    # compensation on beats off where its mode is the right one (e: world error; a: deck error within 15 %)
-    assert num("ours", "e", "average") < 0.8 * num("ours", "e", "off_average"), t2[("ours", "e")]
-    assert num("ours", "a", "average") < 1.15 * num("ours", "a", "off_average"), t2[("ours", "a")]
+    assert num("ours", "e", "average") < 0.5 * num("paper", "e", "average"), (t2[("ours", "e")], t2[("paper", "e")])
+    # compensation on beats off where its mode is the right one (e: world error; a, c: deck error)
+    assert num("ours", "e", "average") < 0.5 * num("ours", "e", "off_average"), t2[("ours", "e")]
+    assert num("ours", "a", "average") < 0.8 * num("ours", "a", "off_average"), t2[("ours", "a")]
+    assert num("ours", "c", "average") < num("ours", "c", "off_average"), t2[("ours", "c")]
     t3 = [c for c in cells if c["table"] == "kbc9-table3" and c["variant"] == "ours"]
     wind = next(c for c in t3 if c["tuning"] == "selftune" and c["wind"] == "True")
-    assert abs(float(wind["improvement_pct"])) <= 25.0 and wind["end_stop_reached"] == "False", wind
+    assert abs(float(wind["improvement_pct"])) <= 10.0 and wind["end_stop_reached"] == "False", wind
     t4 = [c for c in cells if c["table"] == "kbc9-table4" and c["variant"] == "ours"]
     assert len(t4) == 1 and float(t4[0]["difference_pct"]) <= 10.0, t4
