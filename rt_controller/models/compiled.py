@@ -10,6 +10,7 @@ virtual machine (``VMFunction``, same interface, several times slower).
 from __future__ import annotations
 
 import ctypes
+import fcntl
 import hashlib
 import logging
 import os
@@ -62,7 +63,9 @@ def compile_functions(
 ) -> Path | None:
     """Shared library with all ``funcs``, from the cache or freshly built; None without a compiler.
 
-    -O1 by default (bench/README.md: -O2 compiles ~40% longer for ~7% faster evaluation)."""
+    Concurrent callers of the same library (processes or threads) build it once: the others wait
+    on a lock file beside it. -O1 by default (bench/README.md: -O2 compiles ~40% longer for ~7%
+    faster evaluation)."""
     so = library_path(stem, key, cache_dir)
     if so.exists():
         return so
@@ -70,20 +73,26 @@ def compile_functions(
     if cc is None:
         return None
     so.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
-        gen = ca.CodeGenerator(f"{stem}_{key}.c", {"with_header": False})
-        for f in funcs.values():
-            gen.add(f)
-        cfile = gen.generate(tmp + os.sep)
-        tmp_so = Path(tmp) / so.name
-        log.info("compiling %s (%s, %s); cached in %s", stem, cc, opt, so)
-        subprocess.run(
-            [cc, opt, "-shared", "-fPIC", "-o", str(tmp_so), cfile],
-            check=True,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-        )
-        os.replace(tmp_so, so)  # atomic: concurrent builders never see a half-written library
+    # one builder per library: concurrent callers (a campaign's workers, a plant and a controller
+    # started together) wait for its result instead of compiling the same code again
+    with open(so.with_name(so.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if so.exists():
+            return so
+        with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
+            gen = ca.CodeGenerator(f"{stem}_{key}.c", {"with_header": False})
+            for f in funcs.values():
+                gen.add(f)
+            cfile = gen.generate(tmp + os.sep)
+            tmp_so = Path(tmp) / so.name
+            log.info("compiling %s (%s, %s); cached in %s", stem, cc, opt, so)
+            subprocess.run(
+                [cc, opt, "-shared", "-fPIC", "-o", str(tmp_so), cfile],
+                check=True,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE,
+            )
+            os.replace(tmp_so, so)  # atomic: a reader without the lock never sees a half-written library
     return so
 
 
