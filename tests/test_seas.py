@@ -143,7 +143,7 @@ def test_the_kbc9_family_runs_the_nine_dof_stack_told_each_mounting():
     assert any(i.spec["controller_overrides"]["ninedof"]["base_offset_m"] != [0.0, 0.0, 0.0] for i in its)
     paper = items(nine, quick=True, variant="paper")[0].spec["controller_overrides"]["ninedof"]
     assert paper["adapt_frames"] == "all" and "base_offset_m" in paper
-    assert nine.variants["paper"] == {"ninedof": {"adapt_frames": "all"}}  # not written into by items()
+    assert nine.variants["paper"] == {"ninedof": {"adapt_frames": "all", "damping_per_s": 0.0}}  # items() copies
     s7 = items(seven, quick=True)
     assert {i.spec["model"] for i in s7} == {"kbc7"} and seven.metric == "rmse_xy"
     assert all("ninedof" not in i.spec["controller_overrides"] for i in s7)
