@@ -50,6 +50,7 @@ METRICS = (
     "end_stop_reached",
     "end_stop_margin_m",
     "saturated_max_s",
+    "clamped_frac",
     "sup_transitions",
     "sup_below_full_s",
     "payload_error_max_m",
@@ -158,6 +159,9 @@ def metrics(outcome: dict) -> dict[str, Any]:
         "end_stop_reached": env.get("end_stop_reached"),
         "end_stop_margin_m": min(margins) if margins else None,
         "saturated_max_s": env.get("saturated_max_s"),
+        # the share of ticks whose command was clamped to an actuator's limit (the SMC's relay term
+        # at or above a saturation: design-notes §14); the plant's SATURATED flag reads the lagged force
+        "clamped_frac": round(s.get("clamped_commands", 0) / s["ticks"], 4) if s["ticks"] else None,
         "sup_transitions": sup.get("transitions"),
         "sup_below_full_s": sup.get("below_full_s"),
         "payload_error_max_m": env.get("payload_error_max_m"),

@@ -247,6 +247,8 @@ def summarise(rows: list[dict], fam: Family) -> list[dict]:
             b = [tm[s][k] if tm[s][k] is not None else math.nan for s in seeds]
             p = paired_reduction(a, b)
             failed = [s for s in seeds if tm[s]["error"] or ref[s]["error"]]
+            faulted = [s for s in seeds if tm[s]["error"]]  # this modifier's runs that ended in a fault
+            ok_off = [x for x in a if math.isfinite(x)]
             stop = any(bool(tm[s]["end_stop_reached"]) for s in seeds)
             sat = max((tm[s]["saturated_max_s"] or 0.0) for s in seeds) if seeds else math.nan
             sup = sum(tm[s]["sup_transitions"] or 0 for s in seeds)
@@ -266,7 +268,8 @@ def summarise(rows: list[dict], fam: Family) -> list[dict]:
                     "modifier": mod,
                     "seeds": len(seeds),
                     "metric": fam.metric,
-                    "off_rmse": p.reference,
+                    # paired over the seeds where both ran to the end; none: off's own mean
+                    "off_rmse": p.reference if p.n else (sum(ok_off) / len(ok_off) if ok_off else math.nan),
                     "rmse": p.treatment,
                     "reduction": p.reduction,
                     "ci_low": p.ci_low,
@@ -277,6 +280,7 @@ def summarise(rows: list[dict], fam: Family) -> list[dict]:
                     "saturated_max_s": sat,
                     "supervisor_transitions": sup,
                     "failed_seeds": failed,
+                    "fault_seeds": faulted,
                     "off_failed_seeds": off_failed,
                     "promise_holds": holds,
                 }
@@ -313,7 +317,8 @@ def write_report(out: Path, summary: list[dict], fam: Family, variant: str, quic
         lines.append(
             f"**{mod}**: promise holds on {held} of {len(rs)} sea-trajectory cells "
             f"({sum(r['promise_holds'] for r in within)} of the {len(within)} where off reaches no end stop "
-            "and ends without a fault); median reduction "
+            f"and ends without a fault); {sum(bool(r['fault_seeds']) for r in rs)} cells with a run ended by a "
+            f"fault (off: {sum(bool(r['off_failed_seeds']) for r in rs)}); median reduction "
             f"{100 * med:.0f}%; worst {worst['sea']} {worst['trajectory']} {100 * worst['reduction']:.0f}% "
             f"[{100 * worst['ci_low']:.0f}, {100 * worst['ci_high']:.0f}]"
             if worst
@@ -321,9 +326,9 @@ def write_report(out: Path, summary: list[dict], fam: Family, variant: str, quic
         )
         lines.append("")
     lines += [
-        "| sea | traj | modifier | off RMSE (m) | RMSE (m) | reduction [95% CI] | end stop | sat. max (s) | "
+        "| sea | traj | modifier | off RMSE (m) | RMSE (m) | reduction [95% CI] | end stop | faults | sat. max (s) | "
         "supervisor | promise |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary:
         ci = (
@@ -335,7 +340,7 @@ def write_report(out: Path, summary: list[dict], fam: Family, variant: str, quic
             f"| {r['sea']} | {r['trajectory'].split('-')[0]} | {r['modifier']} | {r['off_rmse']:.4f} | "
             f"{r['rmse']:.4f} | {ci} | {'yes' if r['end_stop'] else 'no'}"
             f"{' (off too)' if r['off_end_stop'] else ''}{' (off: fault)' if r['off_failed_seeds'] else ''} | "
-            f"{r['saturated_max_s']:.2f} | "
+            f"{len(r['fault_seeds'])} of {r['seeds']} | {r['saturated_max_s']:.2f} | "
             f"{r['supervisor_transitions']} | {'holds' if r['promise_holds'] else '**broken**'} |"
         )
     (out / "report.md").write_text("\n".join(lines) + "\n")

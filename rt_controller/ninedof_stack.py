@@ -34,6 +34,9 @@ module only chains them. Readings of the chain, written once here:
   the rope's deviation δ from the plumb line, in both frames, scaled by the authority; not in "off".
 - Ours: the winch is asked for l8,dm within the crane's l8 stroke less ``pass2_margin_m`` (the tip
   mapping's floor is l8,min / 2; a shorter rope would two-block the hook at the fall point).
+- Ours, off by default (tried on the hard seas, design-notes §14): ``[ninedof] recover_in_world =
+  false`` bars the supervisor from stepping back up while S_WF > 0; ``pass2_max_rate`` limits how
+  fast pass 2's setpoints move (rad/s, m/s; the error reported is then the one achieved).
 - The world-frame part comes from ``[ninedof] world_terms`` (world_frame.py WORLD_TERMS): the paper's
   terms (18)-(29), or ours, the exact hold of the tip's world position.
 The Smith predictor (7-DOF stack) is shared through SetpointTracker. Pure and clock-free; real-time
@@ -43,6 +46,7 @@ safe after the first step (3×3 and small solves, the compiled tip).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -99,6 +103,11 @@ class NineDofStack:
         self.base = tuple(n["base_offset_m"])
         self.world = WORLD_TERMS[n["world_terms"]](self.base)
         self._adapt_all = n["adapt_frames"] == "all"
+        self._recover_in_world = bool(n["recover_in_world"])
+        rate2 = np.asarray(n["pass2_max_rate"], dtype=float)
+        if np.any(rate2 < 0.0):
+            raise ValueError(f"[ninedof] pass2_max_rate: expected 4 rates >= 0 (0: no limit), got {list(rate2)}")
+        self._rate2 = np.where(rate2 > 0.0, rate2, np.inf)
         self.damper = SwayDamper(n["damping_per_s"], n["damping_leak_s"], n["damping_limit_m"])
         s = model.strokes
         true_lo = np.array([-np.inf, s["d1"][0], s["d2"][0], s["d3"][0]])
@@ -253,6 +262,11 @@ class NineDofStack:
         l8_dm = min(max(l8_dm, self.l8_lo), self.l8_hi)  # ours: never the hook into the fall point (two-block)
         # pass 2 (6)-(10) within q_max/min,2, and the winch angle for l8,dm (7-DOF eq. (8))
         r2 = self.optimizer.solve(self.x2, x_dm, self.lo2, self.hi2, m.roll, m.pitch)
+        if np.isfinite(self._rate2).any():  # ours: rate-limited setpoints; the error is the one achieved
+            step = self._rate2 * dt
+            x = np.clip(r2.x, self.x2 - step, self.x2 + step)
+            tip2 = model.tip_jacobian(x, m.roll, m.pitch)[0]
+            r2 = replace(r2, x=x, tip=np.asarray(tip2, dtype=float), error_m=float(np.linalg.norm(tip2 - x_dm)))
         self.x2, self._opt_error = r2.x, r2.error_m
         _, _, l_c = model.tip_jacobian(r2.x, m.roll, m.pitch)
         raw_q = np.empty(model.n_dof)
@@ -293,4 +307,5 @@ class NineDofStack:
             if ref is not None:
                 trk = max(trk, abs(float(q[i]) - float(ref.x[i])))
         sway_m = float(np.hypot(sway[0], sway[1]))
-        return Signals(sat, tuple(strokes), sway_m, self._opt_error, self._modification, trk)
+        may_recover = self._recover_in_world or self.switch.strength == 0.0
+        return Signals(sat, tuple(strokes), sway_m, self._opt_error, self._modification, trk, may_recover)

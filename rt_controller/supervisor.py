@@ -81,6 +81,7 @@ class Signals:
     optimizer_error_m: float  # the optimizer's tip error after its iterations
     modification_m: float  # horizontal distance between the modified and the planned tip target
     tracking_error_m: float = 0.0  # the largest |measured − reference| of the stroke coordinates
+    may_recover: bool = True  # a level may be stepped back up now (the 9-DOF stack: not in world frame)
 
 
 @dataclass(frozen=True)
@@ -181,7 +182,12 @@ class Supervisor:
                 self._move(t, Level.OFF, alarm)
             elif self.level == Level.FULL or (self.level < Level.OFF and t - self._t_level >= c.escalate_s):
                 self._move(t, Level(min(Level.OFF, self.level + 1)), alarm)
-        elif self.level > Level.FULL and t - self._t_clear >= c.recover_s and t - self._t_level >= c.recover_s:
+        elif (
+            s.may_recover
+            and self.level > Level.FULL
+            and t - self._t_clear >= c.recover_s
+            and t - self._t_level >= c.recover_s
+        ):
             self._move(t, Level(self.level - 1), "recovered")
         target = 0.0 if self.level == Level.OFF else 1.0
         if self._engaging and target < self.authority:

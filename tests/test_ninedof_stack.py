@@ -281,3 +281,36 @@ def test_the_sway_damper_moves_the_tip_towards_the_swinging_payload(kbc9, cfg9):
     assert np.linalg.norm(d[-1]) > np.linalg.norm(d[100])  # it integrates the held swing
     assert np.allclose(offsets(0.0, "static"), 0.0, atol=1e-9)
     assert np.allclose(offsets(0.2, "off"), 0.0, atol=1e-12)
+
+
+def test_pass_two_setpoints_move_no_faster_than_their_rate_limit(kbc9, cfg9):
+    """Ours, [ninedof] pass2_max_rate: world frame on a ship heaving 1 m at 0.2 Hz asks the strokes
+    for more than 0.1 m/s; with the limit pass 2's setpoints move at most rate x dt per step; 0
+    (shipped) leaves them free; a negative rate is refused."""
+    heave = lambda t: 1.0 * math.sin(2 * math.pi * 0.2 * t)
+    limit = np.array([0.02, 0.05, 0.05, 0.05])
+
+    def x2_rates(rate):
+        n = dict(cfg9["ninedof"], pass2_max_rate=list(rate), automatic_switch=False, world_terms="paper")
+        st = NineDofStack(kbc9, {**cfg9, "ninedof": n}, "static")
+        st.source = type("Still", (), {"rate": staticmethod(lambda t: np.zeros(3))})()
+        q = kbc9.initial_q()
+        xs = []
+        for k in range(1200):
+            t = k * DT
+            m = Measurement(
+                t, q, np.zeros(kbc9.n_dof), kbc9.holding_efforts(q), 0.0, 0.0, 0.0, 0.0, imu_pos=(0.0, 0.0, heave(t))
+            )
+            if k == 1:
+                st.switch.request(Frame.WORLD)
+            o = st.step(m, DT)
+            xs.append(st.x2.copy())
+            q = np.array(o.q_d, dtype=float)
+            q[kbc9.sway] = kbc9.plumb_sway(q[kbc9.arm])
+        return np.abs(np.diff(np.array(xs), axis=0)) / DT
+
+    free, lim = x2_rates([0.0] * 4), x2_rates(limit)
+    assert free[:, 1:].max() > 2 * limit[1], free.max(axis=0)  # the case arises
+    assert np.all(lim <= limit + 1e-9), lim.max(axis=0)
+    with pytest.raises(ValueError, match="pass2_max_rate"):
+        NineDofStack(kbc9, {**cfg9, "ninedof": dict(cfg9["ninedof"], pass2_max_rate=[0.1, -0.1, 0.1, 0.1])}, "static")

@@ -160,3 +160,16 @@ def test_disabled_supervisor_never_acts():
     sup = Supervisor(off, tunes=True)
     decs = run(sup, 10.0, make=lambda t: quiet(saturated=True, sway_m=10.0))
     assert all(d.authority == 1.0 and d.level == Level.FULL for d in decs)
+
+
+def test_no_step_back_up_while_recovery_is_barred():
+    """``may_recover`` False (the 9-DOF stack in world frame with ``[ninedof] recover_in_world =
+    false``) holds a fallen level however long the signals stay quiet; True lets it recover."""
+    sup = Supervisor(CFG, tunes=False)
+    run(sup, 0.2, make=lambda t: quiet(modification_m=CFG.modification_limit_m + 1.0))
+    assert [e.level_to for e in sup.events] == [Level.OFF]
+    run(sup, 2 * CFG.recover_s, 0.2, make=lambda t: quiet(may_recover=False))
+    assert sup.level == Level.OFF and len(sup.events) == 1
+    t = 0.2 + 2 * CFG.recover_s
+    run(sup, 0.5, t)  # the quiet time already served counts: recovery at the first allowed tick
+    assert [e.level_to for e in sup.events] == [Level.OFF, Level.FULL]
