@@ -76,7 +76,7 @@ VARIANTS = {
     "paper": {"ninedof": {"adapt_frames": "all", "world_terms": "paper", "damping_per_s": 0.0}},
     "ours": {},
     "ours-exact": {"ninedof": {"world_terms": "exact"}},
-    "ours-table8": {"smc": {"k_beta": TABLE8_K_BETA}, "ninedof": {"damping_per_s": 0.0}},
+    "ours-table8": {"smc": {"k_beta": TABLE8_K_BETA}, "ninedof": {"damping_per_s": 0.0, "recover_in_world": True}},
 }
 """Controller settings: the paper's stack as we read it (ξ, Υ adapt in both frames, the world terms
 (18)-(29), none of our sway damper) on our SMC gains (the 9-DOF paper's actuators are kinematic: it

@@ -319,8 +319,12 @@ def write_report(out: Path, summary: list[dict], fam: Family, variant: str, quic
             f"({sum(r['promise_holds'] for r in within)} of the {len(within)} where off reaches no end stop "
             f"and ends without a fault); {sum(bool(r['fault_seeds']) for r in rs)} cells with a run ended by a "
             f"fault (off: {sum(bool(r['off_failed_seeds']) for r in rs)}); median reduction "
-            f"{100 * med:.0f}%; worst {worst['sea']} {worst['trajectory']} {100 * worst['reduction']:.0f}% "
-            f"[{100 * worst['ci_low']:.0f}, {100 * worst['ci_high']:.0f}]"
+            f"{100 * med:.0f}%; worst {worst['sea']} {worst['trajectory']} "
+            + (
+                f"{100 * worst['reduction']:.0f}% [{100 * worst['ci_low']:.0f}, {100 * worst['ci_high']:.0f}]"
+                if math.isfinite(worst["reduction"])
+                else "(no seed where off and it both ran to the end)"
+            )
             if worst
             else f"**{mod}**: no runs"
         )

@@ -64,10 +64,12 @@ NINEDOF_SCHEMA = {  # the 9-DOF paper's stack (rt_controller/ninedof_stack.py); 
     "damping_per_s": Optional("float", 0.0),
     "damping_leak_s": Optional("float", 1.0),
     "damping_limit_m": Optional("float", 0.5),
-    # ours: the supervisor may step back up while S_WF > 0 (true), or only in deck frame (false)
-    "recover_in_world": Optional("bool", True),
+    # ours: the supervisor may step back up while S_WF > 0 (true, as the 7-DOF stack's), or only in deck frame (false)
+    "recover_in_world": Optional("bool", False),
     # ours: pass 2's setpoints move at most this fast ([θ0 rad/s, d1, d2, d3 m/s]; 0: no limit, the paper)
     "pass2_max_rate": Optional(("vec", 4), (0.0, 0.0, 0.0, 0.0)),
+    # ours: the world-frame part's horizontal and vertical magnitudes at most this (m; 0: no limit, the paper)
+    "world_limit_m": Optional("float", 0.0),
 }
 _GAINS = ("list", "float")  # one per joint of the model (kbc7: 7, kbc9: 9), checked by SmcGains
 CONTROLLER_SCHEMA = {

@@ -34,9 +34,11 @@ module only chains them. Readings of the chain, written once here:
   the rope's deviation δ from the plumb line, in both frames, scaled by the authority; not in "off".
 - Ours: the winch is asked for l8,dm within the crane's l8 stroke less ``pass2_margin_m`` (the tip
   mapping's floor is l8,min / 2; a shorter rope would two-block the hook at the fall point).
-- Ours, off by default (tried on the hard seas, design-notes §14): ``[ninedof] recover_in_world =
-  false`` bars the supervisor from stepping back up while S_WF > 0; ``pass2_max_rate`` limits how
-  fast pass 2's setpoints move (rad/s, m/s; the error reported is then the one achieved).
+- Ours: ``[ninedof] recover_in_world = false`` (shipped) bars the supervisor from stepping back up
+  while S_WF > 0: a step up re-engages the world part, a jump of the tip by the whole world offset.
+- Ours, off by default (tried on the hard seas, design-notes §14): ``pass2_max_rate`` limits how
+  fast pass 2's setpoints move (rad/s, m/s; the error reported is then the one achieved);
+  ``world_limit_m`` bounds the world-frame part (limit_world_part).
 - The world-frame part comes from ``[ninedof] world_terms`` (world_frame.py WORLD_TERMS): the paper's
   terms (18)-(29), or ours, the exact hold of the tip's world position.
 The Smith predictor (7-DOF stack) is shared through SetpointTracker. Pure and clock-free; real-time
@@ -77,6 +79,17 @@ def rate_source(cfg: dict):
     return None
 
 
+def limit_world_part(w: np.ndarray, limit_m: float) -> np.ndarray:
+    """Ours ([ninedof] world_limit_m): the world-frame part ``w`` (3, m) with its horizontal vector
+    scaled back to at most ``limit_m`` and its vertical component clipped to ±``limit_m``."""
+    out = np.array(w, dtype=float)
+    h = math.hypot(out[0], out[1])
+    if h > limit_m:
+        out[:2] *= limit_m / h
+    out[2] = min(max(out[2], -limit_m), limit_m)
+    return out
+
+
 class NineDofStack:
     """The 9-DOF paper's stack on a crane model with [θ0, d1, d2, d3] arm setpoints, a winch and a
     rope pendulum (kbc9). ``step`` is the one method a loop calls, as AntiSwayStack's."""
@@ -108,6 +121,9 @@ class NineDofStack:
         if np.any(rate2 < 0.0):
             raise ValueError(f"[ninedof] pass2_max_rate: expected 4 rates >= 0 (0: no limit), got {list(rate2)}")
         self._rate2 = np.where(rate2 > 0.0, rate2, np.inf)
+        self._world_limit = float(n["world_limit_m"])
+        if self._world_limit < 0.0:
+            raise ValueError(f"[ninedof] world_limit_m: expected >= 0 (0: no limit), got {self._world_limit}")
         self.damper = SwayDamper(n["damping_per_s"], n["damping_leak_s"], n["damping_limit_m"])
         s = model.strokes
         true_lo = np.array([-np.inf, s["d1"][0], s["d2"][0], s["d3"][0]])
@@ -248,6 +264,8 @@ class NineDofStack:
             tune = self._mode == "selftune" and dec.tune and (self._adapt_all or self.switch.strength == 0.0)
             df = self.deck.step(dt, m.roll, m.pitch, rope, err, tune=tune)
             wf_part = self.world.part(self.switch, dt, m, r1.tip, target, float(payload_desired[2]))
+            if self._world_limit > 0.0:
+                wf_part = limit_world_part(wf_part, self._world_limit)
             strength = self.switch.strength
             a = dec.authority
             ad = a * self.world.deck_weight(strength)

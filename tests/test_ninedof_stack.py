@@ -16,7 +16,7 @@ from kbc_config import ConfigError
 from rt_controller.config import load_controller_config, with_stack
 from rt_controller.frame_switch import Frame
 from rt_controller.models import create_model
-from rt_controller.ninedof_stack import NineDofStack
+from rt_controller.ninedof_stack import NineDofStack, limit_world_part
 from rt_controller.stack import AntiSwayStack, Measurement
 from rt_controller.stacks import STACKS, create_stack
 
@@ -314,3 +314,25 @@ def test_pass_two_setpoints_move_no_faster_than_their_rate_limit(kbc9, cfg9):
     assert np.all(lim <= limit + 1e-9), lim.max(axis=0)
     with pytest.raises(ValueError, match="pass2_max_rate"):
         NineDofStack(kbc9, {**cfg9, "ninedof": dict(cfg9["ninedof"], pass2_max_rate=[0.1, -0.1, 0.1, 0.1])}, "static")
+
+
+def test_the_world_part_is_bounded_by_world_limit(kbc9, cfg9):
+    """Ours, [ninedof] world_limit_m: the horizontal vector scaled back to the limit (its direction
+    kept), the vertical clipped; below the limit untouched. On a ship heaving 1 m the tip target's
+    vertical world offset then stays within 0.3 m of the unlimited one's start."""
+    w = limit_world_part(np.array([3.0, 4.0, -2.0]), 1.0)
+    assert np.allclose(w, [0.6, 0.8, -1.0])
+    assert np.allclose(limit_world_part(np.array([0.1, -0.2, 0.3]), 1.0), [0.1, -0.2, 0.3])
+    heave = lambda t: 1.0 * math.sin(2 * math.pi * 0.1 * t)
+    still = lambda t: np.zeros(3)
+
+    def tip_z(limit):
+        cfg = {**cfg9, "ninedof": dict(cfg9["ninedof"], world_limit_m=limit)}
+        out, _ = _kinematic_run(kbc9, cfg, 20.0, heave, mode="static", frame=Frame.WORLD, automatic=False, rate=still)
+        return np.array([float(o.x_dm[2]) - float(o.x_d[2]) for _, o, _, _ in out])
+
+    free, lim = tip_z(0.0), tip_z(0.3)
+    assert np.ptp(free) > 1.5  # the world part follows the 1 m heave
+    assert np.abs(lim).max() <= 0.3 + 1e-9 and np.ptp(lim) > 0.5
+    with pytest.raises(ValueError, match="world_limit_m"):
+        NineDofStack(kbc9, {**cfg9, "ninedof": dict(cfg9["ninedof"], world_limit_m=-1.0)}, "static")
