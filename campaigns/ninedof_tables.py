@@ -69,8 +69,16 @@ PAPER = {
 }
 """The paper's printed numbers (Tables 2-4 and section 4.1's actuator speeds)."""
 
-TABLE8_K_BETA = [1.0e5, 1.0e5, 5.0e4, 1.0e4, 1.0e4, 0.0, 0.0, 0.0, 0.0]
-"""The 7-DOF paper's Table 8 kβ on the kbc9 rows (configs/controller-kbc9.toml ships 4x these)."""
+
+def _table8_k_beta() -> list[float]:
+    """The 7-DOF paper's Table 8 kβ (configs/controller.toml [smc], the kbc7 crane's rows θ0, d1, d2,
+    d3, θw) on the kbc9 rows, the pendulum rows 0 (configs/controller-kbc9.toml ships 4x these)."""
+    from rt_controller.config import load_controller_config
+
+    return [float(v) for v in load_controller_config()["smc"]["k_beta"][:5]] + [0.0] * 4
+
+
+TABLE8_K_BETA = _table8_k_beta()
 
 VARIANTS = {
     "paper": {"ninedof": {"adapt_frames": "all", "world_terms": "paper", "damping_per_s": 0.0}},

@@ -121,6 +121,7 @@ class NineDofStack:
         if np.any(rate2 < 0.0):
             raise ValueError(f"[ninedof] pass2_max_rate: expected 4 rates >= 0 (0: no limit), got {list(rate2)}")
         self._rate2 = np.where(rate2 > 0.0, rate2, np.inf)
+        self._rate_limited = bool(np.isfinite(self._rate2).any())
         self._world_limit = float(n["world_limit_m"])
         if self._world_limit < 0.0:
             raise ValueError(f"[ninedof] world_limit_m: expected >= 0 (0: no limit), got {self._world_limit}")
@@ -280,7 +281,7 @@ class NineDofStack:
         l8_dm = min(max(l8_dm, self.l8_lo), self.l8_hi)  # ours: never the hook into the fall point (two-block)
         # pass 2 (6)-(10) within q_max/min,2, and the winch angle for l8,dm (7-DOF eq. (8))
         r2 = self.optimizer.solve(self.x2, x_dm, self.lo2, self.hi2, m.roll, m.pitch)
-        if np.isfinite(self._rate2).any():  # ours: rate-limited setpoints; the error is the one achieved
+        if self._rate_limited:  # ours: rate-limited setpoints; the error is the one achieved
             step = self._rate2 * dt
             x = np.clip(r2.x, self.x2 - step, self.x2 + step)
             tip2 = model.tip_jacobian(x, m.roll, m.pitch)[0]

@@ -144,6 +144,10 @@ def test_the_kbc9_family_runs_the_nine_dof_stack_told_each_mounting():
     paper = items(nine, quick=True, variant="paper")[0].spec["controller_overrides"]["ninedof"]
     assert paper["adapt_frames"] == "all" and "base_offset_m" in paper
     assert nine.variants["paper"] == {"ninedof": {"adapt_frames": "all", "damping_per_s": 0.0}}  # items() copies
+    # the family's stop-28 variant is the tables' (Table 8's kβ, read from configs/controller.toml)
+    from campaigns.ninedof_tables import VARIANTS
+
+    assert nine.variants["table8"] == VARIANTS["ours-table8"]
     s7 = items(seven, quick=True)
     assert {i.spec["model"] for i in s7} == {"kbc7"} and seven.metric == "rmse_xy"
     assert all("ninedof" not in i.spec["controller_overrides"] for i in s7)
