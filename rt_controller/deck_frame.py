@@ -32,9 +32,15 @@ def apparent_up(roll, pitch, yaw, acc_world, g) -> np.ndarray:
     """Unit 'up' of the apparent gravity in the deck frame: the direction a plumb line hangs
     when its pivot accelerates by acc_world (m/s², world axes x = sway, y = −surge, z = heave,
     9-DOF eq. (19)). Ours, not in the papers: with acc_world = 0 it is gravity_up (eq. (42))."""
-    f_world = np.array([0.0, 0.0, g]) + np.asarray(acc_world, dtype=float)
-    f_deck = world_rotation(roll, pitch, yaw).T @ f_world
-    return f_deck / np.linalg.norm(f_deck)
+    fx, fy, fz = acc_world[0], acc_world[1], g + acc_world[2]
+    # ^W R_D^T f_world, world_rotation's product written out (R^T = R_y(Θ) R_x(−Φ) R_z(−Ψ))
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    ax, ay = cy * fx + sy * fy, -sy * fx + cy * fy  # R_z(−Ψ)
+    by, bz = cp * ay + sp * fz, -sp * ay + cp * fz  # R_x(−Φ)
+    dx, dz = cr * ax + sr * bz, -sr * ax + cr * bz  # R_y(Θ)
+    n = math.sqrt(dx * dx + by * by + dz * dz)
+    return np.array((dx / n, by / n, dz / n))
 
 
 def world_rotation(roll, pitch, yaw) -> np.ndarray:

@@ -38,17 +38,24 @@ class ReferenceFilter:
             E = expm(big)
             cache[key] = (E[:2, :2], E[:2, 2])
         self._Phi, self._Gam = cache[key]
+        # as Python floats: a Python scalar times an array is cheaper than a numpy scalar's
+        self._Phi_f = tuple(tuple(float(v) for v in row) for row in self._Phi)
+        self._Gam_f = tuple(float(v) for v in self._Gam)
+        self._w2, self._c = float(self.w**2), float(2 * self.z * self.w)
         self._dt = dt
 
     def step(self, r: np.ndarray, dt: float):
         if dt != self._dt:
             self._matrices(dt)
-        P, G = self._Phi, self._Gam
-        x = P[0, 0] * self.x + P[0, 1] * self.v + G[0] * r
-        v = P[1, 0] * self.x + P[1, 1] * self.v + G[1] * r
+        (p00, p01), (p10, p11) = self._Phi_f
+        g0, g1 = self._Gam_f
+        r = np.asarray(r, dtype=float)
+        x = p00 * self.x + p01 * self.v + g0 * r
+        v = p10 * self.x + p11 * self.v + g1 * r
         self.x, self.v = x, v
-        acc = self.w**2 * (r - x) - 2 * self.z * self.w * v
-        rd = np.zeros_like(self.x) if self.r_prev is None else (r - self.r_prev) / dt
-        self.r_prev = np.array(r, dtype=float)
-        jerk = self.w**2 * (rd - v) - 2 * self.z * self.w * acc
+        w2, c = self._w2, self._c
+        acc = w2 * (r - x) - c * v
+        rd = np.zeros_like(x) if self.r_prev is None else (r - self.r_prev) / dt
+        self.r_prev = r.copy()
+        jerk = w2 * (rd - v) - c * acc
         return x.copy(), v.copy(), acc, jerk

@@ -39,17 +39,33 @@ All vectors are generalized (one row per joint of the model; kbc7: 7):
 the model maps efforts to generalized forces and back (kbc7: the slew joint sees −N τa,
 eq. (55)); the pendulum rows are unactuated and dropped. Pure: inputs in, efforts out;
 the model supplies M, a, Ṁ and ȧ = ȧ0 + (∂a/∂q̇) q̈ in one call (``smc_terms``). Real-time safe.
+
+The law after the model's terms (``law``) is written once over a math namespace: numpy evaluates
+it (the reference, and the path without a C compiler) and CasADi generates it to C, called through
+rt_controller/models/compiled.py (``smc_law<n>_<key>.so``, the key hashing this file): the tick's
+forty-odd small numpy operations cost more than the model's terms (bench/README.md).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 
+import casadi as ca
 import numpy as np
+
+from .models.compiled import load_functions, source_hash
 
 
 def sat(x: np.ndarray) -> np.ndarray:
     return np.clip(x, -1.0, 1.0)
+
+
+# the law's two nonlinear operations, numerically and symbolically (for code generation)
+_NUM = SimpleNamespace(sat=sat, inside=lambda z, x: np.where(np.abs(z) < 1.0, x, 0.0))
+_SYM = SimpleNamespace(
+    sat=lambda x: ca.fmin(ca.fmax(x, -1.0), 1.0), inside=lambda z, x: ca.if_else(ca.fabs(z) < 1.0, x, 0.0)
+)
 
 
 @dataclass(frozen=True)
@@ -72,6 +88,47 @@ class SmcGains:
         lam, k_alpha, phi_alpha, k_beta, phi_beta = gains
         return cls(lam, k_alpha, phi_alpha, k_beta, phi_beta, b)
 
+    def columns(self) -> np.ndarray:
+        """The gains as an n × 6 matrix, columns λ, kα, Φα, kβ, Φβ, b (the compiled law's input)."""
+        return np.column_stack([self.lam, self.k_alpha, self.phi_alpha, self.k_beta, self.phi_beta, self.b])
+
+
+def law(terms, qdd, q, qd, F_a, q_ref, gains, actuated, o=_NUM):
+    """Eqs. (90)-(96) of the 7-DOF paper (000_b9ee4bbc174662ee.txt) after the model's terms, readings
+    in the module docstring: (u, s1, s2) of ``terms`` = (M, a, Ṁ, ȧ0, ∂a/∂q̇), the q̈ to use, the
+    state q, q̇ and the applied generalized forces F_a, q_ref = (q_d, q̇_d, q̈_d, q⃛_d) and ``gains``
+    = (λ, kα, Φα, kβ, Φβ, b); ``actuated`` is 1 on the actuated rows, 0 on the pendulum's.
+    ``o``: numpy (``_NUM``) or CasADi (``_SYM``) operations."""
+    M, a, Md, ad0, da_dqd = terms
+    qdm, qdm_d, qdm_dd, qdm_ddd = q_ref
+    lam, k_alpha, phi_alpha, k_beta, phi_beta, b = gains
+    ad = ad0 + da_dqd @ qdd  # ȧ, linear in q̈
+    e, ed, edd = q - qdm, qd - qdm_d, qdd - qdm_dd  # (96)
+    s1 = ed + lam * e  # (94)
+    z = phi_alpha * s1
+    u1 = -k_alpha * o.sat(z)  # (91)
+    s1d = edd + lam * ed
+    u1d = o.inside(z, -k_alpha * phi_alpha * s1d)
+    gamma = (M @ qdm_dd - M @ (lam * ed) + a) / b  # (93)
+    gamma_d = (Md @ qdm_dd + M @ qdm_ddd - Md @ (lam * ed) - M @ (lam * edd) + ad) / b
+    s2 = F_a / b - (gamma + u1 / b)  # (95), reading above
+    u2 = -k_beta * o.sat(phi_beta * s2)  # (92)
+    u = (gamma_d + b * gamma + u1d / b + u2) * actuated  # (90)
+    return u, s1, s2
+
+
+def law_function(n: int) -> ca.Function:
+    """``law`` for n joints as a CasADi function: (terms, q̈, q, q̇, F_a, q_ref, gains (n × 6),
+    actuated) -> (u, s1, s2)."""
+    sym = ca.SX.sym
+    M, Md, A1 = sym("M", n, n), sym("Mdot", n, n), sym("da_dqd", n, n)
+    a, ad0, qdd, q, qd, F_a = (sym(k, n) for k in ("a", "adot0", "qdd", "q", "qd", "F_a"))
+    ref = [sym(k, n) for k in ("q_d", "qd_d", "qdd_d", "qddd_d")]
+    G, act = sym("gains", n, 6), sym("actuated", n)
+    u, s1, s2 = law((M, a, Md, ad0, A1), qdd, q, qd, F_a, ref, [G[:, j] for j in range(6)], act, _SYM)
+    ins = [M, a, Md, ad0, A1, qdd, q, qd, F_a, *ref, G, act]
+    return ca.Function(f"smc_law{n}", ins, [u, s1, s2], {"cse": True})
+
 
 @dataclass
 class SmcOutput:
@@ -83,38 +140,45 @@ class SmcOutput:
 
 
 class SlidingModeController:
-    def __init__(self, model, gains: SmcGains) -> None:
+    """``compiled``: the law generated to C (cached; built on first use, not real-time safe), else
+    numpy; None follows the model (a model built interpreted keeps the SMC interpreted)."""
+
+    def __init__(self, model, gains: SmcGains, compiled: bool | None = None) -> None:
         self.model = model
         self.g = gains
+        n = model.n_dof
+        self._actuated = np.ones(n)
+        self._actuated[model.sway] = 0.0
+        self._gains = (gains.lam, gains.k_alpha, gains.phi_alpha, gains.k_beta, gains.phi_beta, gains.b)
+        self._law = None
+        if compiled if compiled is not None else getattr(model, "compiled", True):
+            fns, so = load_functions({"law": law_function(n)}, f"smc_law{n}", source_hash([n], [__file__]), True)
+            if so is not None:
+                self._law = fns["law"]
+                self._law.preset(13, gains.columns())
+                self._law.preset(14, self._actuated)
+
+    @property
+    def compiled(self) -> bool:
+        return self._law is not None
 
     def gen_from_efforts(self, f) -> np.ndarray:
         """Generalized forces of actuator efforts (eq. (55))."""
         return self.model.generalized_forces(f)
 
     def step(self, q, qd, f_applied, qd_ref, roll, pitch, roll_rate, pitch_rate, qdd_of=None) -> SmcOutput:
-        """Eqs. (90)-(96) of the 7-DOF paper (000_b9ee4bbc174662ee.txt), readings in the module
-        docstring. q_ref = (q_d, q̇_d, q̈_d, q⃛_d), each 7 long (sway rows: π/2, 0 and zeros);
+        """Eqs. (90)-(96) of the 7-DOF paper (000_b9ee4bbc174662ee.txt), ``law`` above.
+        q_ref = (q_d, q̇_d, q̈_d, q⃛_d), each 7 long (sway rows: π/2, 0 and zeros);
         ``qdd_of``: maps the model's estimate M⁻¹(F_applied − a) to the q̈ to use
         (rt_controller/acceleration.py; None: the estimate itself)."""
-        g = self.g
-        qdm, qdm_d, qdm_dd, qdm_ddd = qd_ref
         F_a = self.gen_from_efforts(f_applied)
-        M, a, Md, ad0, da_dqd = self.model.smc_terms(q, qd, roll, pitch, roll_rate, pitch_rate)
-        qdd = np.linalg.solve(M, F_a - a)  # the model's estimate of q̈ (biased by a model error)
+        terms = self.model.smc_terms(q, qd, roll, pitch, roll_rate, pitch_rate)
+        qdd = np.linalg.solve(terms[0], F_a - terms[1])  # the model's estimate of q̈ (biased by a model error)
         if qdd_of is not None:
             qdd = np.asarray(qdd_of(qdd), dtype=float)
-        ad = ad0 + da_dqd @ qdd  # ȧ, linear in q̈
-        e, ed, edd = q - qdm, qd - qdm_d, qdd - qdm_dd  # (96)
-        s1 = ed + g.lam * e  # (94)
-        z = g.phi_alpha * s1
-        u1 = -g.k_alpha * sat(z)  # (91)
-        s1d = edd + g.lam * ed
-        u1d = np.where(np.abs(z) < 1.0, -g.k_alpha * g.phi_alpha * s1d, 0.0)
-        gamma = (M @ qdm_dd - M @ (g.lam * ed) + a) / g.b  # (93)
-        gamma_d = (Md @ qdm_dd + M @ qdm_ddd - Md @ (g.lam * ed) - M @ (g.lam * edd) + ad) / g.b
-        s2 = F_a / g.b - (gamma + u1 / g.b)  # (95), reading above
-        u2 = -g.k_beta * sat(g.phi_beta * s2)  # (92)
-        u = gamma_d + g.b * gamma + u1d / g.b + u2  # (90)
-        u[self.model.sway] = 0.0
+        if self._law is not None:
+            u, s1, s2 = (x.ravel() for x in self._law(*terms, qdd, q, qd, F_a, *qd_ref))
+        else:
+            u, s1, s2 = law(terms, qdd, q, qd, F_a, qd_ref, self._gains, self._actuated)
         efforts = self.model.efforts_from_generalized(u)
         return SmcOutput(u, efforts, s1, s2, qdd)

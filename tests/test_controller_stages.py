@@ -133,6 +133,11 @@ def test_apparent_up_reduces_to_gravity_and_tilts_with_acceleration():
         assert kin.apparent_up(r, p, y, (0.0, 0.0, 0.0), 9.81) == pytest.approx(
             np.asarray(kin.gravity_up(r, p)).ravel(), abs=1e-14
         )
+    for _ in range(200):  # its written-out product against the rotation it transposes (deck_frame.world_rotation)
+        r, p, y = rng.uniform(-0.5, 0.5, 3)
+        acc = rng.uniform(-3, 3, 3)
+        f = kin.world_rotation(r, p, y).T @ (np.array([0.0, 0.0, 9.81]) + acc)
+        assert kin.apparent_up(r, p, y, tuple(acc), 9.81) == pytest.approx(f / np.linalg.norm(f), abs=1e-14)
     up = kin.apparent_up(0.0, 0.0, 0.0, (0.0, -0.3, 0.0), 9.81)  # world y = −surge: surge +0.3 m/s²
     assert up[1] / up[2] == pytest.approx(-0.3 / 9.81) and np.linalg.norm(up) == pytest.approx(1.0)
     # the modifier with up = gravity_up is eqs. (71)-(74) up to tan Φp (1/cos Θr − 1)

@@ -120,10 +120,19 @@ class CFunction:
         self._iw = (ctypes.c_longlong * max(n_iw, 1))()
         self._w = (ctypes.c_double * max(n_w, 1))()
         self._call = lambda: self._fn(self._arg, self._res, self._iw, self._w, 0)
+        # per input: a flat view of a column buffer (filled by one slice assignment), else the matrix
+        self._dest = [b[:, 0] if b.shape[1] == 1 else b for b in self.inputs]
+
+    def preset(self, i: int, x) -> None:
+        """Fill input ``i`` once: a call with fewer arguments than inputs keeps the trailing ones."""
+        buf = self.inputs[i]
+        buf[...] = np.reshape(np.asarray(x, dtype=float), buf.shape, order="F")
 
     def __call__(self, *args) -> list[np.ndarray]:
-        for buf, x in zip(self.inputs, args):
-            buf[:, 0] = x
+        """Outputs of the leading inputs ``args`` (vectors, or matrices of the input's shape) and
+        the trailing ones as ``preset`` left them."""
+        for dest, x in zip(self._dest, args):
+            dest[...] = x
         if self._call() != 0:
             raise RuntimeError("generated model function failed")
         return [o.copy() for o in self.outputs]
@@ -134,9 +143,14 @@ class VMFunction:
 
     def __init__(self, f: ca.Function) -> None:
         self._f = f
+        self._preset: dict[int, np.ndarray] = {}
+
+    def preset(self, i: int, x) -> None:
+        self._preset[i] = np.reshape(np.asarray(x, dtype=float), self._f.size_in(i), order="F")
 
     def __call__(self, *args) -> list[np.ndarray]:
-        return [np.asarray(o) for o in self._f(*args)]
+        full = list(args) + [self._preset[i] for i in range(len(args), self._f.n_in())]
+        return [np.asarray(o) for o in self._f(*full)]
 
 
 def load_functions(
