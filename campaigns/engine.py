@@ -51,6 +51,7 @@ METRICS = (
     "end_stop_margin_m",
     "saturated_max_s",
     "clamped_frac",
+    "command_step_max",
     "sup_transitions",
     "sup_below_full_s",
     "payload_error_max_m",
@@ -162,6 +163,8 @@ def metrics(outcome: dict) -> dict[str, Any]:
         # the share of ticks whose command was clamped to an actuator's limit (the SMC's relay term
         # at or above a saturation: design-notes §14); the plant's SATURATED flag reads the lagged force
         "clamped_frac": round(s.get("clamped_commands", 0) / s["ticks"], 4) if s["ticks"] else None,
+        # the largest per-actuator RMS command change per tick, a fraction of the saturation (chattering)
+        "command_step_max": max(s["command_step_rms"]) if s.get("command_step_rms") else None,
         "sup_transitions": sup.get("transitions"),
         "sup_below_full_s": sup.get("below_full_s"),
         "payload_error_max_m": env.get("payload_error_max_m"),

@@ -104,10 +104,7 @@ CONTROLLER_SCHEMA = {
         "tolerance_m_per_s": "float",
         "stroke_margin_m": "float",
     },
-    "smc": {
-        **{k: _GAINS for k in ("lambda", "k_alpha", "phi_alpha", "k_beta", "phi_beta")},
-        "u1_rate_term": Optional("bool", True),  # eq. (90)'s b⁻¹u̇1 (rt_controller/smc.py)
-    },
+    "smc": {k: _GAINS for k in ("lambda", "k_alpha", "phi_alpha", "k_beta", "phi_beta")},
     "acceleration": {"source": ("enum", ACCELERATION_SOURCES), "bias_time_constant_s": "float"},
     "prediction": {"enabled": "bool", "window": "int", "max_periods": "int"},
     "reference": {"omega": "float", "zeta": "float", "resume_blend_s": "float"},
@@ -181,7 +178,7 @@ def load_controller_config(
     and (``model`` given) one [smc] gain per joint of that model."""
     path = controller_config_path(model, path)
     out = load(path, CONTROLLER_SCHEMA, overrides)
-    rows = {k: len(v) for k, v in out["smc"].items() if isinstance(v, list)}
+    rows = {k: len(v) for k, v in out["smc"].items()}
     if len(set(rows.values())) != 1:
         raise fail(path, "smc", None, f"every gain needs the same number of rows (one per joint), got {rows}")
     if model is not None and model in MODELS and rows["lambda"] != MODELS[model].n_dof:

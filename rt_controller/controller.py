@@ -62,6 +62,9 @@ class AntiSwayController:
         self.last_efforts: np.ndarray | None = None
         self.nonfinite = 0  # non-finite results suppressed (in all)
         self.clamped = 0  # commands clamped to the limits
+        self._span = np.asarray(model.saturation, dtype=float)  # per actuator, for the command steps
+        self._step_sq = np.zeros(model.n_act)  # Σ ((u_k − u_k−1) / saturation)², over _steps ticks
+        self._steps = 0
         self._nonfinite_run = 0
         self._swing_fault = float(cfg["loop"]["swing_fault_rad"])
         self._sway_idx = np.arange(model.n_dof)[model.sway]
@@ -88,6 +91,7 @@ class AntiSwayController:
     def set_limits(self, lo, hi) -> None:
         """The plant's effort limits (ACCEPT u_min, u_max)."""
         self.lim_lo, self.lim_hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+        self._span = np.maximum(np.maximum(-self.lim_lo, self.lim_hi), 1e-12)
         self.stack.set_saturation(np.minimum(-self.lim_lo, self.lim_hi))
 
     def begin(self, resuming: bool) -> None:
@@ -171,8 +175,18 @@ class AntiSwayController:
         uc = np.clip(u, self.lim_lo, self.lim_hi)
         clamped = bool(np.any(uc != u))
         self.clamped += clamped
+        if ok and self.last_efforts is not None:
+            d = (uc - self.last_efforts) / self._span
+            self._step_sq += d * d
+            self._steps += 1
         self.last_efforts = uc
         return ControlUpdate(uc, not ok, clamped, out)
+
+    def command_steps(self) -> list[float]:
+        """Per actuator, the RMS change of the command from one tick to the next as a fraction of
+        its saturation (a relay between the limits: ~1.4; a valve-friendly command: a few 0.01)."""
+        n = max(1, self._steps)
+        return [round(float(v), 5) for v in np.sqrt(self._step_sq / n)]
 
     def repeated_at(self, st: proto.State) -> bool:
         """True if ``st`` re-sends a plant time already answered (NRT re-send, SPEC.md section 5)."""

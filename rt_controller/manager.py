@@ -617,6 +617,7 @@ class ControllerManager:
         s = self.stats
         details = {
             "deadline_misses": s.deadline_misses,
+            "command_step_rms": self.controller.command_steps(),
             "miss_causes": dict(s.miss_causes),
             "skipped_cycles": s.skipped_cycles,
             "replayed_commands": s.replayed,

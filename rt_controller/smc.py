@@ -40,12 +40,12 @@ the model maps efforts to generalized forces and back (kbc7: the slew joint sees
 eq. (55)); the pendulum rows are unactuated and dropped. Pure: inputs in, efforts out;
 the model supplies M, a, Ṁ and ȧ = ȧ0 + (∂a/∂q̇) q̈ in one call (``smc_terms``). Real-time safe.
 
-At a 100 Hz loop, Table 8's gains command a relay (docs/design-notes.md §15): Φβ = 1e4 makes
-u2 = ±kβ (the s2 loop's rate inside its layer, b + kβΦβ ≈ 1e9 /s, is far beyond the ~2/T a sampled
-loop can hold), and b⁻¹u̇1 = −kαΦα ṡ1/b feeds the estimated q̈ (through ṡ1 = ë + λė) back with a
-gain of 5e5 N per m/s². Two settings make the commands smooth: Φβ_i = K2/kβ_i (K2 the s2 loop's
-rate, 1/s) and ``[smc] u1_rate_term = false`` (the b⁻¹u̇1 term dropped; the paper's form is the
-default).
+At a 100 Hz loop, Table 8's boundary layers make the commands a relay (docs/design-notes.md §15):
+inside its layer the s2 loop runs at b + kβΦβ ≈ 1e9 /s with Φβ = 1e4 (u2 = ±kβ), and the s1 loop
+at kαΦα/M_ii, 25-30 /s on the slew and boom rows but 365-480 /s on the jib and extension rows, far
+beyond the ~2/T a sampled loop can hold. Layers sized to rates the loop holds, Φα_i = K1 M_ii/kα_i
+and Φβ_i = K2/kβ_i (the family variant ``smooth``: K1 = 10 /s, K2 = 50 /s), keep the law and kα,
+kβ as printed.
 
 The law after the model's terms (``law``) is written once over a math namespace: numpy evaluates
 it (the reference, and the path without a C compiler) and CasADi generates it to C, called through
@@ -83,7 +83,6 @@ class SmcGains:
     k_beta: np.ndarray  # kβ (n_dof)
     phi_beta: np.ndarray  # Φβ (n_dof)
     b: np.ndarray  # actuator constants b_i per row (1/s); pendulum rows unused
-    u1_rate: float = 1.0  # weight of eq. (90)'s b⁻¹u̇1 term: 1 the paper, 0 without it ([smc] u1_rate_term)
 
     @classmethod
     def from_config(cls, cfg: dict, model) -> SmcGains:
@@ -94,24 +93,22 @@ class SmcGains:
         if any(g.shape != (model.n_dof,) for g in gains):
             raise ValueError(f"[smc] gains have {gains[0].size} rows, the {model.name} model has {model.n_dof} joints")
         lam, k_alpha, phi_alpha, k_beta, phi_beta = gains
-        return cls(lam, k_alpha, phi_alpha, k_beta, phi_beta, b, 1.0 if cfg.get("u1_rate_term", True) else 0.0)
+        return cls(lam, k_alpha, phi_alpha, k_beta, phi_beta, b)
 
     def columns(self) -> np.ndarray:
-        """The law's ``gains``: an n × 7 matrix, columns λ, kα, Φα, kβ, Φβ, b and the u̇1 weight."""
-        w = np.full_like(self.b, self.u1_rate)
-        return np.column_stack([self.lam, self.k_alpha, self.phi_alpha, self.k_beta, self.phi_beta, self.b, w])
+        """The gains as an n × 6 matrix, columns λ, kα, Φα, kβ, Φβ, b (the compiled law's input)."""
+        return np.column_stack([self.lam, self.k_alpha, self.phi_alpha, self.k_beta, self.phi_beta, self.b])
 
 
 def law(terms, qdd, q, qd, F_a, q_ref, gains, actuated, o=_NUM):
     """Eqs. (90)-(96) of the 7-DOF paper (000_b9ee4bbc174662ee.txt) after the model's terms, readings
     in the module docstring: (u, s1, s2) of ``terms`` = (M, a, Ṁ, ȧ0, ∂a/∂q̇), the q̈ to use, the
     state q, q̇ and the applied generalized forces F_a, q_ref = (q_d, q̇_d, q̈_d, q⃛_d) and ``gains``
-    = (λ, kα, Φα, kβ, Φβ, b, w1), w1 the weight of the b⁻¹u̇1 term (1: eq. (90)); ``actuated`` is 1
-    on the actuated rows, 0 on the pendulum's.
+    = (λ, kα, Φα, kβ, Φβ, b); ``actuated`` is 1 on the actuated rows, 0 on the pendulum's.
     ``o``: numpy (``_NUM``) or CasADi (``_SYM``) operations."""
     M, a, Md, ad0, da_dqd = terms
     qdm, qdm_d, qdm_dd, qdm_ddd = q_ref
-    lam, k_alpha, phi_alpha, k_beta, phi_beta, b, w1 = gains
+    lam, k_alpha, phi_alpha, k_beta, phi_beta, b = gains
     ad = ad0 + da_dqd @ qdd  # ȧ, linear in q̈
     e, ed, edd = q - qdm, qd - qdm_d, qdd - qdm_dd  # (96)
     s1 = ed + lam * e  # (94)
@@ -123,19 +120,19 @@ def law(terms, qdd, q, qd, F_a, q_ref, gains, actuated, o=_NUM):
     gamma_d = (Md @ qdm_dd + M @ qdm_ddd - Md @ (lam * ed) - M @ (lam * edd) + ad) / b
     s2 = F_a / b - (gamma + u1 / b)  # (95), reading above
     u2 = -k_beta * o.sat(phi_beta * s2)  # (92)
-    u = (gamma_d + b * gamma + w1 * u1d / b + u2) * actuated  # (90)
+    u = (gamma_d + b * gamma + u1d / b + u2) * actuated  # (90)
     return u, s1, s2
 
 
 def law_function(n: int) -> ca.Function:
-    """``law`` for n joints as a CasADi function: (terms, q̈, q, q̇, F_a, q_ref, gains (n × 7),
+    """``law`` for n joints as a CasADi function: (terms, q̈, q, q̇, F_a, q_ref, gains (n × 6),
     actuated) -> (u, s1, s2)."""
     sym = ca.SX.sym
     M, Md, A1 = sym("M", n, n), sym("Mdot", n, n), sym("da_dqd", n, n)
     a, ad0, qdd, q, qd, F_a = (sym(k, n) for k in ("a", "adot0", "qdd", "q", "qd", "F_a"))
     ref = [sym(k, n) for k in ("q_d", "qd_d", "qdd_d", "qddd_d")]
-    G, act = sym("gains", n, 7), sym("actuated", n)
-    u, s1, s2 = law((M, a, Md, ad0, A1), qdd, q, qd, F_a, ref, [G[:, j] for j in range(7)], act, _SYM)
+    G, act = sym("gains", n, 6), sym("actuated", n)
+    u, s1, s2 = law((M, a, Md, ad0, A1), qdd, q, qd, F_a, ref, [G[:, j] for j in range(6)], act, _SYM)
     ins = [M, a, Md, ad0, A1, qdd, q, qd, F_a, *ref, G, act]
     return ca.Function(f"smc_law{n}", ins, [u, s1, s2], {"cse": True})
 
@@ -159,7 +156,7 @@ class SlidingModeController:
         n = model.n_dof
         self._actuated = np.ones(n)
         self._actuated[model.sway] = 0.0
-        self._gains = tuple(gains.columns().T)
+        self._gains = (gains.lam, gains.k_alpha, gains.phi_alpha, gains.k_beta, gains.phi_beta, gains.b)
         self._law = None
         if compiled if compiled is not None else getattr(model, "compiled", True):
             fns, so = load_functions({"law": law_function(n)}, f"smc_law{n}", source_hash([n], [__file__]), True)

@@ -237,6 +237,7 @@ def _run(spec: RunSpec, model: CraneModel | None, progress: Callable[[float, flo
         "engine": spec.engine,
         "model": model.name,
         "in_process": True,
+        "command_step_rms": ctrl.command_steps(),
         "late_commands": None if link is None else {"late": link.late, "lost": link.lost},
         "plant": plant_stats,
         "plant_stops": conn.stops,

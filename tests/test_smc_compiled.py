@@ -31,7 +31,6 @@ def _random_case(rng, n: int):
         rng.uniform(1e3, 1e5, n),
         10 ** rng.uniform(-6, 4, n),
         rng.uniform(5, 20, n),
-        rng.choice([0.0, 1.0]) * np.ones(n),  # with and without the b⁻¹u̇1 term
     )
     actuated = np.ones(n)
     actuated[n - 2 :] = 0.0
