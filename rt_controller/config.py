@@ -102,6 +102,7 @@ CONTROLLER_SCHEMA = {
         "i_max": "int",
         "delta_max_per_s": ("vec", 4),
         "tolerance_m_per_s": "float",
+        "min_iterations": Optional("int", 1),  # ours: steps before the tolerance stop applies (optimizer.py)
         "stroke_margin_m": "float",
     },
     "smc": {k: _GAINS for k in ("lambda", "k_alpha", "phi_alpha", "k_beta", "phi_beta")},
@@ -198,6 +199,8 @@ def load_controller_config(
             raise fail(path, "modifier", key, f"must be > 0, got {m[key]}")
     if out["optimizer"]["i_max"] < 1:
         raise fail(path, "optimizer", "i_max", "must be >= 1")
+    if out["optimizer"]["min_iterations"] < 0:
+        raise fail(path, "optimizer", "min_iterations", "must be >= 0")
     if out["reference"]["omega"] <= 0 or out["reference"]["zeta"] <= 0:
         raise fail(path, "reference", "omega" if out["reference"]["omega"] <= 0 else "zeta", "must be > 0")
     for key, v in out["supervisor"].items():

@@ -8,7 +8,11 @@ so setpoints x = [θ0, d1, d2, d3]_dm are found by Gauss-Newton on
 
 for up to i_max iterations or until |tip − target| < tolerance (App. E's 1 mm, read as the
 per-step travel at 100 Hz and scaled with dt: a fixed 1 mm made a staircase reference at
-1 kHz). Reading of eq. (80): ∇f
+1 kHz), but at least ``[optimizer] min_iterations`` (ours, 1): a stop checked before the first
+step holds the setpoints while the target creeps (slower than the tolerance per step) and then
+moves them in one jump, a staircase whose steps the reference filter's jerk and the SMC's
+feedforward turned into commands at the actuators' limits (docs/design-notes.md §15; 0 is the
+stop as App. E reads). Reading of eq. (80): ∇f
 is singular at x = x' (the gradient of f4 vanishes there), so [∇f]⁻¹ is taken as the
 Moore-Penrose pseudo-inverse: the minimum-norm Gauss-Newton step, which is the smallest
 setpoint change, f4's purpose. Setpoints are clamped to the strokes. The winch setpoint
@@ -54,7 +58,7 @@ def _pinv_solve(Jf: np.ndarray, F: np.ndarray, J: np.ndarray, r: np.ndarray) -> 
     return J.T @ np.linalg.solve(J @ J.T, r)
 
 
-def build_gauss_newton(tipJ: ca.Function, i_max: int, name: str = "kbc7_gauss_newton") -> ca.Function:
+def build_gauss_newton(tipJ: ca.Function, i_max: int, name: str = "kbc7_gauss_newton", i_min: int = 0) -> ca.Function:
     """The whole Gauss-Newton step of eqs. (79)-(86), unrolled ``i_max`` times, as one CasADi
     function (x_prev, target, rp, dmax, kappa, tol, lo, hi) -> (x, err, iterations, l_c), from a
     model's tip function ``tipJ`` (x, rp) -> (tip, J, l_c). Same branches as ``solve_numpy``:
@@ -65,10 +69,10 @@ def build_gauss_newton(tipJ: ca.Function, i_max: int, name: str = "kbc7_gauss_ne
     x_prev, target, dmax = ca.SX.sym("x_prev", n), ca.SX.sym("target", 3), ca.SX.sym("dmax", n)
     kappa, tol, lo, hi = ca.SX.sym("kappa"), ca.SX.sym("tol"), ca.SX.sym("lo", n), ca.SX.sym("hi", n)
     x, active, iters = x_prev, ca.SX(1), ca.SX(0)
-    for _ in range(i_max):
+    for k in range(i_max):
         t, J, _ = tipJ(x, rp)
         r = t - target
-        act = active * (ca.dot(r, r) >= tol * tol)
+        act = active * (ca.dot(r, r) >= tol * tol) if k >= i_min else active
         dx = x - x_prev
         f4 = ca.dot(dx, dx)
         full = ca.solve(ca.vertcat(J, 2.0 * dx.T), ca.vertcat(r, f4))  # eq. (80), regular
@@ -87,10 +91,10 @@ def build_gauss_newton(tipJ: ca.Function, i_max: int, name: str = "kbc7_gauss_ne
     )
 
 
-def _compiled_gauss_newton(model: CraneModel, i_max: int):
+def _compiled_gauss_newton(model: CraneModel, i_max: int, i_min: int):
     """The compiled step (a CFunction, cached by the model's code digest); None without a compiler."""
-    key = source_hash([*model.code_digest(), i_max], (__file__,))
-    f = build_gauss_newton(model.tip_function(), i_max, f"{model.name}_gauss_newton")
+    key = source_hash([*model.code_digest(), i_max, i_min], (__file__,))
+    f = build_gauss_newton(model.tip_function(), i_max, f"{model.name}_gauss_newton", i_min)
     fns, so = load_functions({"gn": f}, f"{model.name}_gauss_newton", key, compiled=True)
     return None if so is None else fns["gn"]
 
@@ -104,6 +108,7 @@ class TrajectoryOptimizer:
         self.r_w = model.winch_radius
         self.kappa = cfg["kappa"]
         self.i_max = cfg["i_max"]
+        self.i_min = min(cfg.get("min_iterations", 1), self.i_max)
         self.delta_rate = np.asarray(cfg["delta_max_per_s"], dtype=float)
         self.tol_rate = cfg["tolerance_m_per_s"]  # x dt: the stop scales with the per-step travel
         self.stroke_lo = np.array([-np.inf, strokes["d1"][0], strokes["d2"][0], strokes["d3"][0]])
@@ -113,7 +118,7 @@ class TrajectoryOptimizer:
         self._gn = None
         if compiled if compiled is not None else model.compiled:
             try:
-                self._gn = _compiled_gauss_newton(model, self.i_max)
+                self._gn = _compiled_gauss_newton(model, self.i_max, self.i_min)
             except Exception as exc:  # a failed build: the numpy form still works
                 log.warning("compiled Gauss-Newton unavailable (%s); using numpy", exc)
         self.fallbacks = 0  # compiled steps redone in numpy (non-finite)
@@ -159,7 +164,7 @@ class TrajectoryOptimizer:
             tip, J, _ = self.tip(x, roll, pitch)
             r = tip - target
             err = float(np.linalg.norm(r))
-            if err < tol:
+            if err < tol and i > self.i_min:
                 i -= 1
                 break
             grad_f4 = 2.0 * (x - x_prev)

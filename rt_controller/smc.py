@@ -44,8 +44,9 @@ At a 100 Hz loop, Table 8's boundary layers make the commands a relay (docs/desi
 inside its layer the s2 loop runs at b + kβΦβ ≈ 1e9 /s with Φβ = 1e4 (u2 = ±kβ), and the s1 loop
 at kαΦα/M_ii, 25-30 /s on the slew and boom rows but 365-480 /s on the jib and extension rows, far
 beyond the ~2/T a sampled loop can hold. Layers sized to rates the loop holds, Φα_i = K1 M_ii/kα_i
-and Φβ_i = K2/kβ_i (the family variant ``smooth``: K1 = 10 /s, K2 = 50 /s), keep the law and kα,
-kβ as printed.
+and Φβ_i = K2/kβ_i (K1 = 10 /s, K2 = 50 /s, M at the initial pose: configs/controller.toml; Table 8's
+are the seas family's variant ``table8``), keep the law and kα, kβ as printed. The kbc9 crane keeps
+Table 8's layers (its world frame needs the stiffer jib; its family variant ``smooth`` has ours).
 
 The law after the model's terms (``law``) is written once over a math namespace: numpy evaluates
 it (the reference, and the path without a C compiler) and CasADi generates it to C, called through
