@@ -34,9 +34,10 @@ import casadi as ca
 import numpy as np
 
 from .models.base import CraneModel
-from .models.compiled import load_functions, source_hash
+from .models.compiled import load_functions, pin_sources, source_hash
 
 log = logging.getLogger(__name__)
+pin_sources(__file__)  # the compiled step's key hashes the code imported (compiled.source_bytes)
 
 
 @dataclass

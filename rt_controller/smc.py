@@ -62,7 +62,9 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
-from .models.compiled import load_functions, source_hash
+from .models.compiled import load_functions, pin_sources, source_hash
+
+pin_sources(__file__)  # the law's library key hashes the code imported (compiled.source_bytes)
 
 
 def sat(x: np.ndarray) -> np.ndarray:

@@ -60,3 +60,25 @@ def test_concurrent_builders_compile_once(tmp_path):
     assert float(prod) == pytest.approx(1.0) and float(sine) == pytest.approx(0.9092974268256817)
     assert len(calls.read_text().splitlines()) == 1, calls.read_text()
     assert sorted(p.name for p in cache.iterdir()) == ["cache_probe_k1.so", "cache_probe_k1.so.lock"]
+
+
+def test_a_source_edited_after_import_keeps_the_key_of_the_code_imported(tmp_path):
+    """compiled.source_bytes: a module's bytes are read once per process (pinned at the import of
+    the modules that generate code), so a library's key names the code this process generates,
+    not a later edit on disk (which made a running campaign compile old code under the new key)."""
+    from rt_controller.models import compiled
+
+    f = tmp_path / "gen.py"
+    f.write_text("x = 1\n")
+    compiled.pin_sources(f)
+    before = compiled.source_hash(["p"], [f])
+    f.write_text("x = 2\n")
+    assert compiled.source_hash(["p"], [f]) == before
+    g = tmp_path / "other.py"  # not pinned: read at its first use, then held
+    g.write_text("y = 1\n")
+    first = compiled.source_hash([], [g])
+    g.write_text("y = 2\n")
+    assert compiled.source_hash([], [g]) == first
+    import rt_controller.smc as smc  # the generating modules pinned themselves at import
+
+    assert os.path.realpath(smc.__file__) in compiled._SOURCES

@@ -203,10 +203,36 @@ def opt(crane_model):
 
 
 def test_optimizer_keeps_setpoints_when_the_tip_is_on_target(crane_model, opt):
+    """On target the setpoints stay: after the one step [optimizer] min_iterations asks for (a step
+    of ~0), or, with App. E's stop before the first step (min_iterations = 0), exactly."""
     q = crane_model.initial_q()
     res = opt.solve(q[:4], crane_model.tip(q), 4.0, 0.0, 0.0, 0.01)
-    assert res.iterations == 0 and np.array_equal(res.x, q[:4]) and res.error_m < 1e-9
+    assert CFG["optimizer"]["min_iterations"] == 1 and res.iterations == 1
+    assert np.allclose(res.x, q[:4], rtol=0, atol=1e-12) and res.error_m < 1e-9
     assert res.theta_w == pytest.approx(q[4], abs=1e-12)  # l8 = 4 m: the initial winch angle
+    stop = TrajectoryOptimizer(crane_model, {**CFG["optimizer"], "min_iterations": 0}, crane_model.p.strokes)
+    res = stop.solve(q[:4], crane_model.tip(q), 4.0, 0.0, 0.0, 0.01)
+    assert res.iterations == 0 and np.array_equal(res.x, q[:4]) and res.error_m < 1e-9
+
+
+def test_a_creeping_target_moves_the_setpoints_every_step_not_in_stairs(crane_model, opt):
+    """A target creeping by less than the tolerance per step (design-notes §15): with one step at
+    least the setpoints follow it every step; with the stop before the first step they stand still
+    and then jump (the staircase the SMC turned into commands at the actuators' limits)."""
+    q = crane_model.initial_q()
+    tip0 = crane_model.tip(q)
+    stop = TrajectoryOptimizer(crane_model, {**CFG["optimizer"], "min_iterations": 0}, crane_model.p.strokes)
+    moves = {}
+    for name, o in (("one step", opt), ("stop first", stop)):
+        x, d = q[:4].copy(), []
+        for k in range(1, 201):  # 0.03 m/s along y: 0.3 mm per 10 ms step, below the 1 mm tolerance
+            res = o.solve(x, tip0 + np.array([0.0, 3e-4 * k, 0.0]), 4.0, 0.0, 0.0, 0.01)
+            d.append(float(np.max(np.abs(res.x - x))))
+            x = res.x
+        moves[name] = np.array(d[20:])
+    assert np.all(moves["one step"] > 0.0)
+    assert np.mean(moves["stop first"] == 0.0) > 0.5, moves["stop first"]  # most steps stand still ...
+    assert moves["stop first"].max() > 2 * moves["one step"].max()  # ... and the others jump
 
 
 def test_optimizer_reaches_a_target_within_the_rate_limits(crane_model, opt):

@@ -43,10 +43,13 @@ def test_the_kbc9_controller_file_is_controller_toml_but_for_the_gains():
     assert set(kbc9) == set(kbc7) and kbc9["ninedof"] is not None and kbc7["ninedof"] is None
     for table in sorted(k for k in kbc7 if k not in ("smc", "ninedof") and not k.startswith("_")):  # _path: the file
         assert kbc9[table] == kbc7[table], table
-    # the gains of the actuated rows are Table 8's, but for kβ: 4x (ours; smc.py, design-notes §14)
-    same = lambda cfg: {k: v[:5] for k, v in cfg["smc"].items() if k != "k_beta"}
+    # the gains of the actuated rows are Table 8's, but for kβ: 4x (ours; smc.py, design-notes §14); the
+    # boundary layers Table 8's too (kbc7's are sized to loop rates: design-notes §15)
+    same = lambda cfg: {k: v[:5] for k, v in cfg["smc"].items() if k in ("lambda", "k_alpha")}
     assert same(kbc9) == same(kbc7)
     assert kbc9["smc"]["k_beta"][:5] == [4.0 * v for v in kbc7["smc"]["k_beta"][:5]]
+    assert kbc9["smc"]["phi_alpha"][:5] == [10.0, 10.0, 10.0, 10.0, 1.0] and kbc9["smc"]["phi_beta"][:5] == [1e4] * 5
+    assert kbc7["smc"]["phi_alpha"][:5] != kbc9["smc"]["phi_alpha"][:5]
 
 
 def test_the_modifier_emits_every_plumb_angle():

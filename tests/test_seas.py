@@ -92,8 +92,8 @@ def _run(args) -> dict:
         if i.labels["modifier"] == modifier
     ]
     r = run_lockstep(RunSpec(**it.spec))
-    assert r.error is None, r.error
     return {
+        "error": r.error,
         "xy": (r.rmse_m["x"] + r.rmse_m["y"]) / 2,
         "end_stop": r.details["envelope"]["end_stop_reached"],
         "sat": r.details["envelope"]["saturated_max_s"],
@@ -106,21 +106,24 @@ def _run(args) -> dict:
 def test_supervisor_catches_a_forced_divergence():
     """Beam seas in sea state 7 at 10 kn, static modifier. Without the modification clip and the
     supervisor (variant wave1: what wave 1 shipped) the crane runs into its end stops and sways
-    worse than with no modifier (measured x/y RMSE 0.95 m against 0.44 m off with the acceleration
-    observer; 3.63 m with the differenced q̇, 283 m with the model's q̈). The supervisor alone
-    (variant unclipped) fires on the saturation, logged, and goes to OFF, but does not undo the
-    damage (1.39 m; 1.49 m with the differenced q̇): at its limits the crane cannot return to the
-    unmodified path in time. The shipped configuration (clip 0.3 m and supervisor) keeps the
-    promise (0.34 m, no end stop, no saturation). docs/design-notes.md §7."""
+    worse than with no modifier (measured 2026-12-22: x/y RMSE 3.12 m against 0.43 m off). The
+    supervisor alone (variant unclipped) fires, logged, and goes to OFF, but does not undo the
+    damage: at its limits the crane cannot return to the unmodified path in time (with the SMC's
+    boundary layers of design-notes §15: the jib's end-stop alarm at 47 s, then the swing fault, a
+    STOP, at 48 s; with Table 8's: the saturation alarm, 1.39 m). The shipped configuration (clip 0.3
+    m and supervisor) keeps the promise (0.28 m, no end stop, no saturation). docs/design-notes.md §7."""
     sea = "ss7-bretschneider-90-10kn-cog"
     jobs = [("wave1", "off", sea, None), ("wave1", "static", sea, None), ("unclipped", "static", sea, None)]
     jobs.append(("default", "static", sea, None))
     with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
         off, wild, supervised, shipped = pool.map(_run, jobs)
     print(f"off {off}\nwave1 {wild}\nunclipped {supervised}\nshipped {shipped}")
+    assert off["error"] is None and shipped["error"] is None, (off, shipped)
     assert wild["end_stop"] and wild["xy"] > 1.5 * off["xy"] and not wild["events"], (off, wild)
     assert supervised["events"] and supervised["events"][0]["to"] == "off", supervised  # static: no frozen level
-    assert supervised["events"][0]["reason"] == "saturation", supervised
+    assert supervised["events"][0]["reason"] in ("saturation", "end stop (d2)"), supervised
+    # not undone: a swing fault ends the run (a STOP), or it sways worse than off
+    assert supervised["error"] is not None or supervised["xy"] > off["xy"], (off, supervised)
     assert not shipped["end_stop"] and shipped["xy"] <= off["xy"] and shipped["sat"] <= 1.0, (off, shipped)
 
 

@@ -14,8 +14,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from .base import CraneModel
+from .compiled import pin_sources
 from .kbc7 import Kbc7Model
+from .kbc7 import dynamics as _d7
+from .kbc7 import model as _m7
 from .kbc9 import Kbc9Model
+from .kbc9 import dynamics as _d9
+
+pin_sources(*_d7.KBC7.files, *_d9.KBC9.files, _m7.__file__)  # the model libraries' keys: the code imported
 
 MODELS: dict[str, type[CraneModel]] = {"kbc7": Kbc7Model, "kbc9": Kbc9Model}
 """Registered crane models (protocol model name -> class with ``from_config(path, **kw)``)."""

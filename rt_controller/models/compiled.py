@@ -27,13 +27,34 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 
+_SOURCES: dict[str, bytes] = {}  # source file (real path) -> its bytes when this process first read it
+
+
+def source_bytes(f: str | Path) -> bytes:
+    """The bytes of source file ``f`` as this process first read them (``pin_sources``): a module
+    edited on disk after its import keeps the key of the code this process runs. Read at call time
+    instead, a process that imported one version and hashed the next compiled the old code under the
+    new key, and every later process loaded it (a campaign running while its source was edited)."""
+    key = os.path.realpath(f)
+    b = _SOURCES.get(key)
+    if b is None:
+        b = _SOURCES[key] = Path(f).read_bytes()
+    return b
+
+
+def pin_sources(*files: str | Path) -> None:
+    """Read these source files now (at the import of the modules that generate code from them)."""
+    for f in files:
+        source_bytes(f)
+
+
 def source_hash(parts: Iterable[Any], files: Iterable[str | Path], n: int = 20) -> str:
-    """Hex digest of ``parts`` (reprs), the bytes of ``files`` and the CasADi version."""
+    """Hex digest of ``parts`` (reprs), the bytes of ``files`` (``source_bytes``) and the CasADi version."""
     h = hashlib.sha256()
     for p in parts:
         h.update(repr(p).encode())
     for f in files:
-        h.update(Path(f).read_bytes())
+        h.update(source_bytes(f))
     h.update(str(getattr(ca, "__version__", "")).encode())
     return h.hexdigest()[:n]
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..base import CraneModel
+from ..compiled import source_bytes
 from . import kinematics as kin
 from .dynamics import KBC7, Chain, Dynamics, cached_library, generalized_forces
 from .params import CraneParams, load_crane, with_payload_mass
@@ -130,7 +131,7 @@ class Kbc7Model(CraneModel):
 
     def code_digest(self) -> list:
         """What determines generated code of this model: parameters and the source files."""
-        return [self.p.digest_items(), Path(kin.__file__).read_bytes(), Path(__file__).read_bytes()]
+        return [self.p.digest_items(), source_bytes(kin.__file__), source_bytes(__file__)]
 
     # ------------------------------------------------------------- dynamics
     def M_a(self, q, qd, roll=0.0, pitch=0.0):

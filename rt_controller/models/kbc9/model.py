@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..compiled import source_bytes
 from ..kbc7 import kinematics as k7
 from ..kbc7.model import Kbc7Model
 from ..kbc7.params import CraneParams, with_payload_mass
@@ -74,10 +75,10 @@ class Kbc9Model(Kbc7Model):
     def code_digest(self) -> list:
         return [
             *super().code_digest(),
-            Path(kin.__file__).read_bytes(),
-            Path(dy.__file__).read_bytes(),
-            Path(k7.__file__).read_bytes(),
-            Path(__file__).read_bytes(),
+            source_bytes(kin.__file__),
+            source_bytes(dy.__file__),
+            source_bytes(k7.__file__),
+            source_bytes(__file__),
         ]
 
     # ------------------------------------------------------------- inspection
