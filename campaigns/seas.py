@@ -195,8 +195,12 @@ def items(
     seas: list[str] | None = None,
     seeds: list[int] | None = None,
     trajectories: list[str] | None = None,
+    rate_hz: float = 100.0,
 ) -> list[RunItem]:
-    """The runs of the family (or its quick subset), for one controller variant."""
+    """The runs of the family (or its quick subset), for one controller variant, the controller at
+    ``rate_hz``."""
+    if not (rate_hz > 0 and math.isfinite(rate_hz)):
+        raise ValueError(f"--rate: a positive rate in Hz, got {rate_hz}")
     if variant not in fam.variants:
         raise ValueError(f"--variant {variant!r}: not in {fam.path} (known: {', '.join(fam.variants)})")
     chosen = [s for s in fam.seas if (not quick or s.id in fam.quick.get("seas", [])) and (not seas or s.id in seas)]
@@ -213,6 +217,7 @@ def items(
                         modifier=mod,
                         engine=engine or fam.engine,
                         duration_s=dur,
+                        rate_hz=rate_hz,
                         model=fam.model,
                         scenario_overrides={"plant": {"ship": fam.ship, "ship_seed": seed}},
                         ship_overrides=sea.ship_overrides(seed),
@@ -289,7 +294,9 @@ def summarise(rows: list[dict], fam: Family) -> list[dict]:
     return out
 
 
-def write_report(out: Path, summary: list[dict], fam: Family, variant: str, quick: bool, ledger: dict) -> None:
+def write_report(
+    out: Path, summary: list[dict], fam: Family, variant: str, quick: bool, ledger: dict, rate_hz: float = 100.0
+) -> None:
     with open(out / "seas.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(summary[0]) if summary else ["sea"])
         w.writeheader()
@@ -299,7 +306,7 @@ def write_report(out: Path, summary: list[dict], fam: Family, variant: str, quic
         f"# crane-seas: {fam.name}, variant `{variant}`{' (quick subset)' if quick else ''}",
         "",
         f"{len({r['sea'] for r in summary})} seas x {len({r['trajectory'] for r in summary})} trajectories, "
-        f"seeds per cell: {max((r['seeds'] for r in summary), default=0)}; engine {fam.engine}; "
+        f"seeds per cell: {max((r['seeds'] for r in summary), default=0)}; engine {fam.engine}; {rate_hz:g} Hz; "
         f"git {ledger.get('git', {}).get('rev', '?')}{' (dirty)' if ledger.get('git', {}).get('dirty') else ''}.",
         f"Reduction = 1 - RMSE/RMSE(off) of {METRIC_TEXT[fam.metric]}, mean over seeds; interval: paired "
         "bootstrap over seeds (95%). Promise: reduction >= 0, no end stop reached, no actuator saturated "
@@ -400,6 +407,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", help="comma-separated seeds (default: the family's)")
     ap.add_argument("--trajectories", help="comma-separated scenarios (default: the family's)")
     ap.add_argument("--duration", type=float, help="simulated seconds per run (default: the trajectory's)")
+    ap.add_argument("--rate", type=float, default=100.0, help="the controller's rate, Hz (default 100)")
     ap.add_argument("--workers", type=int, help="processes (default: one per core)")
     ap.add_argument("--dask", metavar="local|ADDRESS", help="run on Dask: a LocalCluster, or a scheduler address")
     ap.add_argument("--quiet", action="store_true")
@@ -415,6 +423,7 @@ def main(argv: list[str] | None = None) -> int:
             a.seas.split(",") if a.seas else None,
             [int(x) for x in a.seeds.split(",")] if a.seeds else None,
             a.trajectories.split(",") if a.trajectories else None,
+            a.rate,
         )
     except (ConfigError, ValueError) as exc:
         print(f"crane-seas: {exc}", file=sys.stderr)
@@ -427,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = execute(its, a.out, a.workers, a.dask, a.quiet, name=f"seas:{fam.name}:{a.variant}")
     summary = summarise(rows, fam)
     ledger = json.loads((a.out / "ledger.json").read_text())
-    write_report(a.out, summary, fam, a.variant, a.quick, ledger)
+    write_report(a.out, summary, fam, a.variant, a.quick, ledger, a.rate)
     failed = sum(not r["outcome"].get("ok") for r in rows)
     print((a.out / "report.md").read_text().split("| sea |")[0].strip())
     print(f"report: {a.out / 'report.md'}  ({len(rows)} runs, {failed} failed)")

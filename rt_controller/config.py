@@ -105,7 +105,10 @@ CONTROLLER_SCHEMA = {
         "min_iterations": Optional("int", 1),  # ours: steps before the tolerance stop applies (optimizer.py)
         "stroke_margin_m": "float",
     },
-    "smc": {k: _GAINS for k in ("lambda", "k_alpha", "phi_alpha", "k_beta", "phi_beta")},
+    "smc": {
+        **{k: _GAINS for k in ("lambda", "k_alpha", "phi_alpha", "k_beta", "phi_beta")},
+        "layer_period_s": Optional("float", 0.0),  # ours: the period the layers are sized for (smc.py); 0 = fixed
+    },
     "acceleration": {"source": ("enum", ACCELERATION_SOURCES), "bias_time_constant_s": "float"},
     "prediction": {"enabled": "bool", "window": "int", "max_periods": "int"},
     "reference": {"omega": "float", "zeta": "float", "resume_blend_s": "float"},
@@ -179,7 +182,10 @@ def load_controller_config(
     and (``model`` given) one [smc] gain per joint of that model."""
     path = controller_config_path(model, path)
     out = load(path, CONTROLLER_SCHEMA, overrides)
-    rows = {k: len(v) for k, v in out["smc"].items()}
+    rows = {k: len(v) for k, v in out["smc"].items() if isinstance(v, list)}
+    layer_period = out["smc"]["layer_period_s"]
+    if not layer_period >= 0.0:
+        raise fail(path, "smc", "layer_period_s", f"must be a period >= 0 s (0: fixed layers), got {layer_period}")
     if len(set(rows.values())) != 1:
         raise fail(path, "smc", None, f"every gain needs the same number of rows (one per joint), got {rows}")
     if model is not None and model in MODELS and rows["lambda"] != MODELS[model].n_dof:

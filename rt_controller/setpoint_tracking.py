@@ -45,6 +45,8 @@ class SetpointTracker:
         control periods of ``period_s`` (default ``dt``); 0 with a plant that waits for each command."""
         model = self.model
         assert self.ref is not None
+        period = dt if period_s is None else period_s
+        self.smc.set_period(period)  # the boundary layers for the loop's period (a no-op when unchanged)
         ref = self.ref.step(raw, dt)
 
         def qdd_of(qdd_model: np.ndarray) -> np.ndarray:
@@ -55,7 +57,6 @@ class SetpointTracker:
             M, a = model.M_a(q, m.qd, m.roll, m.pitch)
             qdd_of(np.linalg.solve(M, model.generalized_forces(m.f_applied) - a))  # the observer sees the measurement
             flight, bias = self._sent[-delay_periods:], self.acceleration.bias
-            period = dt if period_s is None else period_s
             qs, qds, fs, ref = delay_compensation.predict(
                 model, q, m.qd, m.f_applied, flight, ref, bias, period, m.roll, m.pitch
             )

@@ -45,7 +45,11 @@ inside its layer the s2 loop runs at b + kβΦβ ≈ 1e9 /s with Φβ = 1e4 (u2 
 at kαΦα/M_ii, 25-30 /s on the slew and boom rows but 365-480 /s on the jib and extension rows, far
 beyond the ~2/T a sampled loop can hold. Layers sized to rates the loop holds, Φα_i = K1 M_ii/kα_i
 and Φβ_i = K2/kβ_i (K1 = 10 /s, K2 = 50 /s, M at the initial pose: configs/controller.toml; Table 8's
-are the seas family's variant ``table8``), keep the law and kα, kβ as printed. The kbc9 crane keeps
+are the seas family's variant ``table8``), keep the law and kα, kβ as printed. These layers are a
+continuous-time design (loops at K1, K2 whatever the sampling), and a 1 kHz loop with them gives
+the 100 Hz loop's payload RMSE. [smc] layer_period_s = T0 > 0 reads them as sized for period T0
+instead and scales Φα, Φβ by T0/T (``SmcGains.at_period``): at 1 kHz the joints then track 10×
+tighter but the payload RMSE is 3-8 % worse (design-notes §15); not the default. The kbc9 crane keeps
 Table 8's layers (its world frame needs the stiffer jib; its family variant ``smooth`` has ours).
 
 The law after the model's terms (``law``) is written once over a math namespace: numpy evaluates
@@ -86,6 +90,7 @@ class SmcGains:
     k_beta: np.ndarray  # kβ (n_dof)
     phi_beta: np.ndarray  # Φβ (n_dof)
     b: np.ndarray  # actuator constants b_i per row (1/s); pendulum rows unused
+    layer_period_s: float = 0.0  # the control period Φα, Φβ are sized for (s); 0: fixed at every period
 
     @classmethod
     def from_config(cls, cfg: dict, model) -> SmcGains:
@@ -96,7 +101,19 @@ class SmcGains:
         if any(g.shape != (model.n_dof,) for g in gains):
             raise ValueError(f"[smc] gains have {gains[0].size} rows, the {model.name} model has {model.n_dof} joints")
         lam, k_alpha, phi_alpha, k_beta, phi_beta = gains
-        return cls(lam, k_alpha, phi_alpha, k_beta, phi_beta, b)
+        layer_period = float(cfg.get("layer_period_s", 0.0))
+        if not layer_period >= 0.0:
+            raise ValueError(f"[smc] layer_period_s must be a period >= 0 s (0: fixed layers), got {layer_period}")
+        return cls(lam, k_alpha, phi_alpha, k_beta, phi_beta, b, layer_period)
+
+    def at_period(self, period_s: float) -> SmcGains:
+        """The gains for a loop of period ``period_s`` (s): Φα, Φβ scaled by layer_period_s / period_s,
+        so that the linear loops inside the boundary layers run at the same multiple of the loop rate
+        (rates kαΦα/M_ii and kβΦβ ∝ 1/T; module docstring); unchanged when layer_period_s is 0."""
+        if self.layer_period_s <= 0.0:
+            return self
+        k = self.layer_period_s / period_s
+        return SmcGains(self.lam, self.k_alpha, self.phi_alpha * k, self.k_beta, self.phi_beta * k, self.b, 0.0)
 
     def columns(self) -> np.ndarray:
         """The gains as an n × 6 matrix, columns λ, kα, Φα, kβ, Φβ, b (the compiled law's input)."""
@@ -159,14 +176,26 @@ class SlidingModeController:
         n = model.n_dof
         self._actuated = np.ones(n)
         self._actuated[model.sway] = 0.0
-        self._gains = (gains.lam, gains.k_alpha, gains.phi_alpha, gains.k_beta, gains.phi_beta, gains.b)
         self._law = None
+        self.period_s: float | None = None  # the period the layers are scaled to (set_period)
         if compiled if compiled is not None else getattr(model, "compiled", True):
             fns, so = load_functions({"law": law_function(n)}, f"smc_law{n}", source_hash([n], [__file__]), True)
             if so is not None:
                 self._law = fns["law"]
-                self._law.preset(13, gains.columns())
                 self._law.preset(14, self._actuated)
+        self._use(gains)
+
+    def _use(self, g: SmcGains) -> None:
+        self._gains = (g.lam, g.k_alpha, g.phi_alpha, g.k_beta, g.phi_beta, g.b)
+        if self._law is not None:
+            self._law.preset(13, g.columns())
+
+    def set_period(self, period_s: float) -> None:
+        """Size the boundary layers for a control loop of ``period_s`` (s) (``SmcGains.at_period``).
+        Not real-time safe on a change of period; a no-op for the period already set."""
+        if period_s != self.period_s:
+            self.period_s = period_s
+            self._use(self.g.at_period(period_s))
 
     @property
     def compiled(self) -> bool:

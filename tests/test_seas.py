@@ -32,6 +32,14 @@ def test_the_family_covers_the_issue():
     assert {"default", "paper", "wave1"} <= set(fam.variants)
     quick = [s for s in fam.seas if s.id in fam.quick["seas"]]
     assert len(quick) == len(fam.quick["seas"]) >= 3
+    # crane-seas --rate: every run's controller at that rate; the scaled_layers variant sets the SMC's option
+    from campaigns.seas import items
+
+    its = items(fam, quick=True, variant="scaled_layers", rate_hz=1000.0)
+    assert {i.spec["rate_hz"] for i in its} == {1000.0}
+    assert {i.spec["controller_overrides"]["smc"]["layer_period_s"] for i in its} == {0.01}
+    with pytest.raises(ValueError, match="--rate"):
+        items(fam, quick=True, rate_hz=0.0)
 
 
 @pytest.mark.unit

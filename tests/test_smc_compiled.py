@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rt_controller.config import load_controller_config
+from rt_controller.config import controller_config_path, load_controller_config
 from rt_controller.models.compiled import load_functions, source_hash
 from rt_controller.smc import SlidingModeController, SmcGains, law, law_function
 
@@ -75,3 +75,36 @@ def test_the_controller_commands_the_same_efforts_compiled_or_not(crane_model):
         a, b = c.step(q, qd, f, ref, *rp), p.step(q, qd, f, ref, *rp)
         assert np.allclose(a.efforts, b.efforts, rtol=1e-10, atol=1e-6), a.efforts - b.efforts
         assert np.allclose(a.s2, b.s2, rtol=1e-10, atol=1e-12)
+
+
+def test_the_boundary_layers_scale_with_the_loop_period(crane_model, tmp_path):
+    """[smc] layer_period_s: Φα, Φβ are for that period and scale by it / T (the layers' loop rates a
+    fixed share of the loop's); 0 keeps them; the compiled law takes the new layers (preset) as the
+    numpy one does; a negative period is a config error naming the key."""
+    assert CFG["smc"]["layer_period_s"] == 0.0  # shipped: fixed layers
+    g = SmcGains.from_config({**CFG["smc"], "layer_period_s": 0.01}, crane_model)
+    assert g.layer_period_s == 0.01
+    k = g.at_period(0.001)
+    assert np.allclose(k.phi_alpha, 10 * g.phi_alpha) and np.allclose(k.phi_beta, 10 * g.phi_beta)
+    assert np.array_equal(k.k_alpha, g.k_alpha) and np.array_equal(k.lam, g.lam) and k.layer_period_s == 0.0
+    assert g.at_period(0.01).phi_beta.tolist() == g.phi_beta.tolist()
+    fixed = SmcGains.from_config({**CFG["smc"], "layer_period_s": 0.0}, crane_model)
+    assert fixed.at_period(0.001) is fixed
+    c, p = SlidingModeController(crane_model, g), SlidingModeController(crane_model, g, compiled=False)
+    rng = np.random.default_rng(5)
+    q0 = crane_model.initial_q()
+    q, qd = q0 + 0.02 * rng.standard_normal(q0.size), 0.05 * rng.standard_normal(q0.size)
+    f = crane_model.holding_efforts(q)
+    ref = (q + 0.001 * rng.standard_normal(q.size), 0.5 * qd, 0.1 * qd, 0.01 * qd)
+    out = {}
+    for T in (0.01, 0.001):
+        for s in (c, p):
+            s.set_period(T)
+        out[T] = [s.step(q, qd, f, ref, 0.0, 0.0, 0.0, 0.0).efforts for s in (c, p)]
+        assert np.allclose(*out[T], rtol=1e-10, atol=1e-6)
+    assert not np.allclose(out[0.01][0], out[0.001][0])  # the layers changed the command
+    bad = tmp_path / "bad.toml"
+    text = controller_config_path().read_text()
+    bad.write_text(text.replace("layer_period_s = 0.0 ", "layer_period_s = -0.01 "))
+    with pytest.raises(Exception, match="layer_period_s"):
+        load_controller_config(bad)

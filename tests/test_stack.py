@@ -58,19 +58,20 @@ def test_resume_starts_at_the_held_pose_and_rejoins_the_plan(crane_model):
     assert np.allclose(out.x_d, stack._planned(3.0 + 15 * T), atol=1e-4)  # back on the plan
 
 
-@pytest.mark.parametrize("rate,bound", [(100.0, 0.02), (1000.0, 0.003)])
-def test_stack_tracks_the_moving_trajectory_at_100_hz_and_1_khz(crane_model, rate, bound):
+@pytest.mark.parametrize("rate,layer_period,bound", [(100.0, 0.0, 0.02), (1000.0, 0.0, 0.003), (1000.0, 0.01, 0.001)])
+def test_stack_tracks_the_moving_trajectory_at_100_hz_and_1_khz(crane_model, rate, layer_period, bound):
     """Lockstep in one process (the twin on a level deck, the stack at ``rate``), the
     trajectory moving (eqs. (97)-(99), scale 1), modifier off, 3 s: the boom, jib and
-    extension follow their filtered setpoints: within 2 cm at 100 Hz and 3 mm at 1 kHz (measured
-    2.5 mm: the SMC's boundary layers are sized for the 100 Hz loop, design-notes §15; with Table
-    8's, which chattered, < 0.2 mm). With App. E's 1 mm stop fixed instead of scaled with dt, the
-    1 kHz reference became a staircase and the boom fell 0.25 m behind in 3 s."""
+    extension follow their filtered setpoints: within 2 cm at 100 Hz (measured 3.2 mm), 3 mm at 1 kHz
+    with the shipped boundary layers (measured 2.5 mm: their loops are 10 /s and 50 /s at any rate)
+    and 1 mm with the layers scaled to the period ([smc] layer_period_s = 0.01: 0.25 mm; design-notes
+    §15). With App. E's 1 mm stop fixed instead of scaled with dt, the 1 kHz reference became a
+    staircase and the boom fell 0.25 m behind in 3 s."""
     from twins import pybullet_twin
 
     from plant_server.ship_motion import LevelDeck
 
-    cfg = load_controller_config()
+    cfg = load_controller_config(overrides={"smc": {"layer_period_s": layer_period}})
     stack = AntiSwayStack(crane_model, cfg, "off", 1.0)
     tw = pybullet_twin(ship=LevelDeck())
     sat = np.array(crane_model.p.act_saturation)
