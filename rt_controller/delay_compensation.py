@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .linalg import solve
+
 SUBSTEPS = 2  # integration steps per period (semi-implicit Euler)
 
 
@@ -78,7 +80,7 @@ def predict(model, q, qd, f, in_flight, ref: tuple, bias, period_s: float, roll:
     for u in in_flight:
         for _ in range(SUBSTEPS):
             M, a = model.M_a(qs, vs, roll, pitch)
-            acc = np.linalg.solve(M, model.generalized_forces(fs) - a)
+            acc = solve(M, model.generalized_forces(fs) - a)
             if bias is not None:
                 acc = acc + bias
             vs = vs + acc * h

@@ -28,6 +28,8 @@ from enum import Enum
 
 import numpy as np
 
+from .linalg import solve
+
 JIB_COLUMNS = (0, 1, 2)  # θ0, d1, d2 of x = [θ0, d1, d2, d3]
 EXTENSION_COLUMNS = (0, 1, 3)  # θ0, d1, d3
 
@@ -69,7 +71,7 @@ class JibExtensionOptimizer:
         tip, J, _ = self.tip(x, roll, pitch)
         cols = list(JIB_COLUMNS if function is Function.JIB else EXTENSION_COLUMNS)
         out = np.array(x, dtype=float)
-        out[cols] -= np.linalg.solve(J[:, cols], tip - np.asarray(target, dtype=float))
+        out[cols] -= solve(J[:, cols], tip - np.asarray(target, dtype=float))
         return out
 
     def _error(self, x: np.ndarray, target, lo, hi, roll: float, pitch: float) -> tuple[np.ndarray, np.ndarray, float]:

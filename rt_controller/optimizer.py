@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .linalg import solve
 from .models.base import CraneModel
 from .models.compiled import load_functions, pin_sources, source_hash
 
@@ -53,10 +54,10 @@ def _pinv_solve(Jf: np.ndarray, F: np.ndarray, J: np.ndarray, r: np.ndarray) -> 
     the pseudo-inverse is the minimum-norm solution Jᵀ(J Jᵀ)⁻¹ r of the three tip rows."""
     if np.any(Jf[3]):
         try:
-            return np.linalg.solve(Jf, F)
+            return solve(Jf, F)
         except np.linalg.LinAlgError:
             return np.linalg.pinv(Jf) @ F
-    return J.T @ np.linalg.solve(J @ J.T, r)
+    return J.T @ solve(J @ J.T, r)
 
 
 def build_gauss_newton(tipJ: ca.Function, i_max: int, name: str = "kbc7_gauss_newton", i_min: int = 0) -> ca.Function:

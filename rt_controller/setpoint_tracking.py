@@ -14,6 +14,7 @@ import numpy as np
 
 from . import delay_compensation
 from .acceleration import AccelerationConfig, AccelerationObserver
+from .linalg import solve
 from .models.base import CraneModel
 from .reference_filter import ReferenceFilter
 from .smc import SlidingModeController, SmcGains
@@ -55,7 +56,7 @@ class SetpointTracker:
         qs, qds, fs = q, m.qd, m.f_applied
         if 0 < delay_periods <= len(self._sent):  # the state the command will meet, d periods on
             M, a = model.M_a(q, m.qd, m.roll, m.pitch)
-            qdd_of(np.linalg.solve(M, model.generalized_forces(m.f_applied) - a))  # the observer sees the measurement
+            qdd_of(solve(M, model.generalized_forces(m.f_applied) - a))  # the observer sees the measurement
             flight, bias = self._sent[-delay_periods:], self.acceleration.bias
             qs, qds, fs, ref = delay_compensation.predict(
                 model, q, m.qd, m.f_applied, flight, ref, bias, period, m.roll, m.pitch

@@ -66,6 +66,7 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
+from .linalg import solve
 from .models.compiled import load_functions, pin_sources, source_hash
 
 pin_sources(__file__)  # the law's library key hashes the code imported (compiled.source_bytes)
@@ -212,7 +213,7 @@ class SlidingModeController:
         (rt_controller/acceleration.py; None: the estimate itself)."""
         F_a = self.gen_from_efforts(f_applied)
         terms = self.model.smc_terms(q, qd, roll, pitch, roll_rate, pitch_rate)
-        qdd = np.linalg.solve(terms[0], F_a - terms[1])  # the model's estimate of q̈ (biased by a model error)
+        qdd = solve(terms[0], F_a - terms[1])  # the model's estimate of q̈ (biased by a model error)
         if qdd_of is not None:
             qdd = np.asarray(qdd_of(qdd), dtype=float)
         if self._law is not None:

@@ -16,6 +16,8 @@ import math
 
 import numpy as np
 
+from .linalg import solve
+
 
 def _translation(x: float, y: float, z: float) -> np.ndarray:
     T = np.eye(4)
@@ -81,7 +83,7 @@ def world_hold_offset(pose, pose_lock, point) -> np.ndarray:
     p = np.ones(4)
     p[:3] = np.asarray(point, dtype=float)[:3]
     w = np.asarray(pose_lock, dtype=float) @ p
-    return np.linalg.solve(np.asarray(pose, dtype=float), w)[:3] - p[:3]
+    return solve(np.asarray(pose, dtype=float), w)[:3] - p[:3]
 
 
 class PaperWorldTerms:

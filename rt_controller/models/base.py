@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from ..linalg import solve
+
 
 class CraneModel(ABC):
     """Kinematics and equations of motion M(q) q̈ + a(q, q̇) = F of one crane (the controller's own)."""
@@ -115,7 +117,7 @@ class CraneModel(ABC):
     def qdd(self, q, qd, u, roll: float = 0.0, pitch: float = 0.0) -> np.ndarray:
         """Joint accelerations M⁻¹(F(u) − a) for actuator efforts u."""
         M, a = self.M_a(q, qd, roll, pitch)
-        return np.linalg.solve(M, self.generalized_forces(u) - a)
+        return solve(M, self.generalized_forces(u) - a)
 
     # ----------------------------------------------------------- kinematics the stack uses
     @abstractmethod
