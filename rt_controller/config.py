@@ -39,6 +39,7 @@ NINEDOF_SCHEMA = {  # the 9-DOF paper's stack (rt_controller/ninedof_stack.py); 
     "epsilon_2": "float",
     "epsilon_3": "float",
     "n_i": "int",
+    "min_iterations": Optional("int", 0),  # ours: steps before the epsilon_3 stop (jib_extension_optimizer.py)
     "k1": "float",
     "k2": "float",
     "z_r_nominal": "float",
@@ -270,6 +271,13 @@ def _check_ninedof(path: Path, out: dict) -> None:
             raise fail(path, "ninedof", key, f"every axis must be > 0, got {n[key]}")
     if not n["epsilon_2"] > n["epsilon_3"]:
         raise fail(path, "ninedof", "epsilon_3", f"must be < epsilon_2 ({n['epsilon_2']}), got {n['epsilon_3']}")
+    if not 0 <= n["min_iterations"] <= n["n_i"]:
+        raise fail(
+            path,
+            "ninedof",
+            "min_iterations",
+            f"expected 0 <= min_iterations <= n_i ({n['n_i']}), got {n['min_iterations']}",
+        )
     if n["k2"] <= 1 or n["n_i"] < 1:
         raise fail(path, "ninedof", "k2" if n["k2"] <= 1 else "n_i", "expected k2 > 1 and n_i >= 1")
     for key in (

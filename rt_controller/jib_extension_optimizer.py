@@ -13,7 +13,10 @@ Readings:
   App. D is cut off after eq. (74) (G_E33 missing) and needs ∂θ1/∂d1, ∂θ2/∂d2, which it does not give.
 - The switch (section 3.1.2): Jib first unless the extension is already out (d3 > its lower
   stroke); if Jib's error is above ε2 the step is retried with Extension; iterate while the error
-  is above ε3, at most n_i times; then the setpoints are saturated to the limits and the achieved tip
+  is above ε3, at most n_i times (ours, ``min_iterations``: but at least this many steps; 0 = the
+  paper's check before the first step, which holds the setpoints while the target creeps by less
+  than ε3 per tick and then moves them in one jump, as App. E's stop did on the 7-DOF stack,
+  docs/design-notes.md §15); then the setpoints are saturated to the limits and the achieved tip
   and its error reported (Fig. 4). The error that decides the switch is taken at the saturated
   setpoints (ours): unsaturated, Jib always reaches the target by driving d2 beyond its stroke, and
   Extension would never be chosen.
@@ -44,10 +47,13 @@ class JibExtensionConfig:
     epsilon_2: float = 0.1  # m: Jib's error above this retries with Extension
     epsilon_3: float = 0.001  # m: iterate while the error is above this
     n_i: int = 5  # iterations at most
+    min_iterations: int = 0  # ours: steps before the ε3 stop applies (0: the paper's)
 
     def __post_init__(self) -> None:
-        if not (self.epsilon_2 > self.epsilon_3 > 0 and self.n_i >= 1):
-            raise ValueError(f"optimizer: expected epsilon_2 > epsilon_3 > 0 and n_i >= 1, got {self}")
+        if not (self.epsilon_2 > self.epsilon_3 > 0 and self.n_i >= 1 and 0 <= self.min_iterations <= self.n_i):
+            raise ValueError(
+                f"optimizer: expected epsilon_2 > epsilon_3 > 0, n_i >= 1 and 0 <= min_iterations <= n_i, got {self}"
+            )
 
 
 @dataclass(frozen=True)
@@ -88,7 +94,7 @@ class JibExtensionOptimizer:
         function = Function.EXTENSION if x[3] > lo[3] else Function.JIB
         xs, tip, err = self._error(x, target, lo, hi, roll, pitch)
         it = 0
-        while err > c.epsilon_3 and it < c.n_i:
+        while (err > c.epsilon_3 or it < c.min_iterations) and it < c.n_i:
             it += 1
             cand = self.newton_step(xs, target, function, roll, pitch)
             cs, ctip, cerr = self._error(cand, target, lo, hi, roll, pitch)

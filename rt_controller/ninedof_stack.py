@@ -106,7 +106,7 @@ class NineDofStack:
         self.scale = 1.0 if scale is None else float(scale)
         self.source = rate_source(n)
         self.limits = RateLimits(tuple(n["max_rate_m_s"]), tuple(n["max_accel_m_s2"]), n["deadman_s"])
-        self.opt_cfg = JibExtensionConfig(n["epsilon_2"], n["epsilon_3"], n["n_i"])
+        self.opt_cfg = JibExtensionConfig(n["epsilon_2"], n["epsilon_3"], n["n_i"], n["min_iterations"])
         self.tip_cfg = TipMappingConfig(n["k1"], n["k2"], n["z_r_nominal"], n["l8_min_m"])
         lo, hi = n["xi_bounds"]
         self.deck_cfg = DeckFrameConfig(
