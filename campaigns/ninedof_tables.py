@@ -79,18 +79,26 @@ def _table8_k_beta() -> list[float]:
 
 
 TABLE8_K_BETA = _table8_k_beta()
+TABLE8_LAYERS = {  # the 7-DOF paper's Table 8 boundary layers on the kbc9 rows (kbc9 shipped them until design-notes §16)
+    "phi_alpha": [10.0, 10.0, 10.0, 10.0, 1.0, 0.0, 0.0, 0.0, 0.0],
+    "phi_beta": [1.0e4, 1.0e4, 1.0e4, 1.0e4, 1.0e4, 0.0, 0.0, 0.0, 0.0],
+}
 
 VARIANTS = {
     "paper": {"ninedof": {"adapt_frames": "all", "world_terms": "paper", "damping_per_s": 0.0}},
     "ours": {},
     "ours-exact": {"ninedof": {"world_terms": "exact"}},
-    "ours-table8": {"smc": {"k_beta": TABLE8_K_BETA}, "ninedof": {"damping_per_s": 0.0, "recover_in_world": True}},
+    "ours-table8": {
+        "smc": {"k_beta": TABLE8_K_BETA, **TABLE8_LAYERS},
+        "ninedof": {"damping_per_s": 0.0, "recover_in_world": True, "pass2_margin_m": 0.08, "min_iterations": 0},
+    },
 }
 """Controller settings: the paper's stack as we read it (ξ, Υ adapt in both frames, the world terms
 (18)-(29), none of our sway damper) on our SMC gains (the 9-DOF paper's actuators are kinematic: it
 prints none); ours (configs/controller-kbc9.toml as it is: ξ, Υ adapt in deck frame only, the sway
-damper, kβ 4x Table 8's); ours with the exact world hold (rt_controller/world_frame.py); ours on
-Table 8's kβ without the damper (what stop 28 shipped). Table 2 runs all four (``quick``: not the
+damper, kβ 4x Table 8's, the SMC's layers sized to loop rates with pass 2's stroke reserve); ours with
+the exact world hold (rt_controller/world_frame.py); ours on Table 8's kβ and layers without the damper
+(what stop 28 shipped). Table 2 runs all four (``quick``: not the
 last), Tables 3-4 the first two."""
 
 CONTROL = ("selftune", False, "heavy", False)  # tuning, wind, payload, single pendulum

@@ -27,7 +27,7 @@ def test_the_kbc9_controller_file_is_chosen_and_checked():
     assert controller_config_path("kbc9").name == "controller-kbc9.toml"
     assert controller_config_path("kbc7").name == "controller.toml"
     cfg = load_controller_config(model="kbc9")
-    assert all(len(v) == 9 for v in cfg["smc"].values())
+    assert all(len(v) == 9 for v in cfg["smc"].values() if isinstance(v, list))
     assert cfg["smc"]["k_alpha"][5:] == [0.0] * 4  # the pendulum rows are unactuated
     with pytest.raises(ConfigError, match=r"\[smc\]: 7 rows of gains, the kbc9 model has 9 joints"):
         load_controller_config("controller.toml", model="kbc9")
@@ -44,12 +44,15 @@ def test_the_kbc9_controller_file_is_controller_toml_but_for_the_gains():
     for table in sorted(k for k in kbc7 if k not in ("smc", "ninedof") and not k.startswith("_")):  # _path: the file
         assert kbc9[table] == kbc7[table], table
     # the gains of the actuated rows are Table 8's, but for kβ: 4x (ours; smc.py, design-notes §14); the
-    # boundary layers Table 8's too (kbc7's are sized to loop rates: design-notes §15)
+    # boundary layers sized as kbc7's (loop rates 10 /s and 50 /s, design-notes §15-§16) on kbc9's M and kβ
     same = lambda cfg: {k: v[:5] for k, v in cfg["smc"].items() if k in ("lambda", "k_alpha")}
     assert same(kbc9) == same(kbc7)
     assert kbc9["smc"]["k_beta"][:5] == [4.0 * v for v in kbc7["smc"]["k_beta"][:5]]
-    assert kbc9["smc"]["phi_alpha"][:5] == [10.0, 10.0, 10.0, 10.0, 1.0] and kbc9["smc"]["phi_beta"][:5] == [1e4] * 5
-    assert kbc7["smc"]["phi_alpha"][:5] != kbc9["smc"]["phi_alpha"][:5]
+    assert kbc9["smc"]["phi_beta"][:5] == pytest.approx([50.0 / k for k in kbc9["smc"]["k_beta"][:5]])
+    model = create_model("kbc9")
+    M = np.diag(model.M_a(model.initial_q(), np.zeros(model.n_dof))[0])
+    k_alpha = kbc9["smc"]["k_alpha"][:5]
+    assert kbc9["smc"]["phi_alpha"][:5] == pytest.approx([10.0 * M[i] / k_alpha[i] for i in range(5)], rel=0.03)
 
 
 def test_the_modifier_emits_every_plumb_angle():

@@ -76,6 +76,10 @@ def test_the_registry_and_the_config_section(kbc9, cfg9, tmp_path):
     eps.write_text(text.replace("epsilon_3 = 0.001 ", "epsilon_3 = 0.5   "))
     with pytest.raises(ConfigError, match=r"eps\.toml.*ninedof.*epsilon_3.*< epsilon_2"):
         with_stack(load_controller_config(eps, model="kbc9"), "9dof")
+    steps = tmp_path / "steps.toml"
+    steps.write_text(text.replace("n_i = 5 ", "n_i = 5\nmin_iterations = 6 "))
+    with pytest.raises(ConfigError, match=r"steps\.toml.*ninedof.*min_iterations.*<= n_i"):
+        with_stack(load_controller_config(steps, model="kbc9"), "9dof")
 
 
 def test_the_payload_follows_the_integrated_rate_on_a_kinematic_crane(kbc9, cfg9):

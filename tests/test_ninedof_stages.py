@@ -171,6 +171,29 @@ def test_the_step_is_minus_the_inverse_gradient(kbc9):
     assert err(minus) < 0.01 * np.linalg.norm(f) and np.linalg.norm(f) < err(plus)  # 3.7 cm -> 0.24 mm
 
 
+def test_one_step_at_least_follows_a_creeping_target_every_step(kbc9):
+    """[ninedof] min_iterations (ours): a tip target creeping 0.3 mm per tick, below ε3 = 1 mm. The
+    paper's check before the first step holds the setpoints and then moves them in one jump (a
+    staircase the SMC feeds forward); with one step at least they move every tick, on target."""
+    lo, hi = np.array([-np.pi, 0.0, 0.0, 0.0]), np.array([np.pi, 2.0, 2.0, 1.5])
+    q = np.array([0.0, 1.25, 0.5, 0.0])
+    tip0 = kbc9.tip_jacobian(q)[0]
+    moves, errs = {}, {}
+    for k_min in (0, 1):
+        opt = JibExtensionOptimizer(kbc9, JibExtensionConfig(min_iterations=k_min))
+        x, d, e = q.copy(), [], []
+        for k in range(1, 101):
+            res = opt.solve(x, tip0 + np.array([0.0, 3e-4 * k, 0.0]), lo, hi)
+            d.append(float(np.max(np.abs(res.x - x))))
+            e.append(res.error_m)
+            x = res.x
+        moves[k_min], errs[k_min] = np.array(d[10:]), np.array(e[10:])
+    assert np.mean(moves[0] == 0.0) > 0.5 and moves[0].max() > 2 * moves[1].max(), moves[0]
+    assert np.all(moves[1] > 0.0) and errs[1].max() < 1e-5 < errs[0].max()
+    with pytest.raises(ValueError, match="min_iterations"):
+        JibExtensionConfig(n_i=2, min_iterations=3)
+
+
 def test_the_jib_gives_way_to_the_extension_at_its_stroke_and_results_are_saturated(kbc9):
     opt = JibExtensionOptimizer(kbc9, JibExtensionConfig())
     lo, hi = np.array([-np.pi, 0.0, 0.0, 0.0]), np.array([np.pi, 2.0, 1.0, 1.5])
