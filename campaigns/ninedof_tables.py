@@ -79,7 +79,7 @@ def _table8_k_beta() -> list[float]:
 
 
 TABLE8_K_BETA = _table8_k_beta()
-TABLE8_LAYERS = {  # the 7-DOF paper's Table 8 boundary layers on the kbc9 rows (kbc9 shipped them until design-notes §16)
+TABLE8_LAYERS = {  # Table 8's boundary layers on the kbc9 rows (kbc9 shipped them until design-notes §16)
     "phi_alpha": [10.0, 10.0, 10.0, 10.0, 1.0, 0.0, 0.0, 0.0, 0.0],
     "phi_beta": [1.0e4, 1.0e4, 1.0e4, 1.0e4, 1.0e4, 0.0, 0.0, 0.0, 0.0],
 }
