@@ -6,7 +6,9 @@ errstate context, wrapping) costs ~8 µs per call on these sizes, about three ti
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg.lapack import dgesv as _dgesv
+from scipy.linalg import get_lapack_funcs
+
+(_dgesv,) = get_lapack_funcs(("gesv",), (np.zeros((1, 1)),))  # dgesv: the double-precision one
 
 
 def solve(a, b) -> np.ndarray:
