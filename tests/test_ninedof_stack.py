@@ -77,18 +77,20 @@ def test_the_registry_and_the_config_section(kbc9, cfg9, tmp_path):
     with pytest.raises(ConfigError, match=r"eps\.toml.*ninedof.*epsilon_3.*< epsilon_2"):
         with_stack(load_controller_config(eps, model="kbc9"), "9dof")
     steps = tmp_path / "steps.toml"
-    steps.write_text(text.replace("n_i = 5 ", "n_i = 5\nmin_iterations = 6 "))
+    steps.write_text(text.replace("min_iterations = 1 ", "min_iterations = 6 "))
     with pytest.raises(ConfigError, match=r"steps\.toml.*ninedof.*min_iterations.*<= n_i"):
         with_stack(load_controller_config(steps, model="kbc9"), "9dof")
 
 
 def test_the_payload_follows_the_integrated_rate_on_a_kinematic_crane(kbc9, cfg9):
     """The automated rates (33)-(35) for 30 s, no compensation, level deck: the payload (hanging plumb
-    below the setpoints' tip) stays within 5 cm of x_i,payload + x_d once the reference filter has
-    caught up, and the tip mapping gives the cable its share of the vertical motion."""
+    below the setpoints' tip) stays within ε2 of x_i,payload + x_d once the reference filter has
+    caught up (the Jib function keeps an error up to ε2 = 0.1 m at its stroke limit before the
+    Extension takes over, section 3.1.2: 7.5 cm at 17.1 s with pass 2's 0.15 m margin, 1.2 cm with
+    0.08 m), and the tip mapping gives the cable its share of the vertical motion."""
     out, stack = _kinematic_run(kbc9, cfg9, 30.0)
     errs = [np.linalg.norm(p - o.payload_desired) for t, o, _, p in out if t > 1.0]
-    assert max(errs) < 0.05, max(errs)
+    assert max(errs) < cfg9["ninedof"]["epsilon_2"], max(errs)
     rise = out[-1][1].payload_desired - out[0][1].payload_desired
     assert np.allclose(rise, [2.0, 2.0, 1.0], atol=0.01)  # (33)-(35) from 5 to 25 s
     l8 = [o.l8 for _, o, _, _ in out]
@@ -177,10 +179,11 @@ def test_table3_pools_the_active_sections_by_their_length():
 
 
 def test_the_supervisor_ramps_out_a_compensation_the_crane_cannot_follow(kbc9, cfg9):
-    """World frame on a ship heaving 4 m (beyond what the tip can follow): pass 2's error stays above
-    [supervisor] optimizer_error_m, the supervisor steps down and its authority scales the
-    compensation out (an Event per transition), as it does for the 7-DOF stack."""
-    heave = lambda t: 4.0 * math.sin(2 * math.pi * 0.1 * t)
+    """World frame on a ship heaving 6 m (beyond what the crane can follow; 4 m is within reach with
+    pass 2's 0.15 m margin): an alarm (the holding effort's saturation at the edge of the reach, or
+    pass 2's error) steps the supervisor down and its authority scales the compensation out (an
+    Event per transition), as it does for the 7-DOF stack."""
+    heave = lambda t: 6.0 * math.sin(2 * math.pi * 0.1 * t)
     out, st = _kinematic_run(
         kbc9, cfg9, 40.0, heave, mode="selftune", frame=Frame.WORLD, automatic=False, rate=lambda t: np.zeros(3)
     )
