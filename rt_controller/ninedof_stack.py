@@ -14,7 +14,8 @@ module only chains them. Readings of the chain, written once here:
   this tip target.
 - Pass 1 tracks the uncompensated tip target within the strokes less ``pass1_margin_m``; pass 2
   the compensated one within the strokes less ``pass2_margin_m`` (the paper: the true limits;
-  our plant has hard end stops there, so a small margin).
+  our plant has hard end stops there, and the SMC's joint loops overshoot a setpoint held at its
+  limit: a reserve, design-notes §16).
 - x_tip in the world-frame terms (25), (26), (29) is pass 1's achieved tip (smooth; the measured
   tip carries the control loop's ripple).
 - z_DF (17) is a factor on the cable length (deck_frame_compensation.py): l8,dm = l8,d z_DF.

@@ -49,8 +49,9 @@ are the seas family's variant ``table8``), keep the law and kα, kβ as printed.
 continuous-time design (loops at K1, K2 whatever the sampling), and a 1 kHz loop with them gives
 the 100 Hz loop's payload RMSE. [smc] layer_period_s = T0 > 0 reads them as sized for period T0
 instead and scales Φα, Φβ by T0/T (``SmcGains.at_period``): at 1 kHz the joints then track 10×
-tighter but the payload RMSE is 3-8 % worse (design-notes §15); not the default. The kbc9 crane keeps
-Table 8's layers (its world frame needs the stiffer jib; its family variant ``smooth`` has ours).
+tighter but the payload RMSE is 3-8 % worse (design-notes §15); not the default. The kbc9 crane's
+layers are sized the same way on its M and kβ, with a stroke reserve for the softer jib
+(design-notes §16; its family variant ``relay`` keeps Table 8's).
 
 The law after the model's terms (``law``) is written once over a math namespace: numpy evaluates
 it (the reference, and the path without a C compiler) and CasADi generates it to C, called through
